@@ -1,0 +1,1 @@
+"""Sub-commands of the gcmfa command line (see gcmfa.cli)."""

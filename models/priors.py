@@ -1,0 +1,174 @@
+"""Prior objects of the GCMFA (paper Table 3 and Sect. 5.2), swappable without touching inference.
+
+Each prior is a small NamedTuple of arrays (a pytree, so it passes through ``jax.jit``). Its class
+names its family; ``distribution(shape)`` gives the NumPyro distribution the model samples from.
+The NumPyro model (:func:`gcmfa.models.gcmfa.gcmfa_model`) and SVI accept any prior with a
+``distribution`` method; coordinate-ascent VB (CAVI) needs the conjugate family of each site and
+raises ``NotImplementedError`` for anything else (see :func:`check_conjugate`).
+
+Swap a prior by replacing one field of :class:`GCMFAPrior`::
+
+    prior = default_prior(data, config)._replace(ard=GammaPrior(shape=2.0, rate=0.5))
+    prior = prior._replace(ard=LogNormalPrior(loc=0.0, scale=1.0))   # SVI only
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+from jax import Array
+
+
+class DirichletPrior(NamedTuple):
+    """Symmetric Dirichlet on the mixing weights, $\\pi \\sim \\mathrm{Dir}(u^*, \\dots, u^*)$.
+
+    Conjugate to the categorical assignments. ``concentration`` is $u^*$ per component.
+    """
+
+    concentration: Array
+
+    conjugate = True
+
+    def distribution(self, num_components: int) -> dist.Distribution:
+        return dist.Dirichlet(jnp.broadcast_to(self.concentration, (num_components,)))
+
+
+class GammaPrior(NamedTuple):
+    """Gamma prior on precisions, shape $a^*$ and **rate** $b^*$ (mean a/b), broadcast elementwise.
+
+    Conjugate to a Gaussian whose precision it is: the ARD precisions of the loading columns,
+    the latent precisions $1/\\Sigma_{s,jj}$ and the noise precisions $1/\\Psi_{ii}$.
+    """
+
+    shape: Array
+    rate: Array
+
+    conjugate = True
+
+    def distribution(self, shape: tuple[int, ...]) -> dist.Distribution:
+        a = jnp.broadcast_to(self.shape, shape)
+        b = jnp.broadcast_to(self.rate, shape)
+        return dist.Gamma(a, b).to_event(len(shape))
+
+
+class GaussianPrior(NamedTuple):
+    """Diagonal Gaussian prior $N(m^*, \\mathrm{diag}(\\beta^*)^{-1})$ on a vector.
+
+    Used for the component means $\\mu_s$ (length D) and the latent centres $\\kappa_s$ (length d).
+    Conjugate to the Gaussian likelihood terms in which the vector appears linearly.
+    """
+
+    mean: Array
+    precision: Array
+
+    conjugate = True
+
+    def distribution(self, size: int) -> dist.Distribution:
+        loc = jnp.broadcast_to(self.mean, (size,))
+        scale = jnp.broadcast_to(1.0 / jnp.sqrt(self.precision), (size,))
+        return dist.Normal(loc, scale).to_event(1)
+
+
+class LogNormalPrior(NamedTuple):
+    """A non-conjugate alternative for any precision: $\\log \\rho \\sim N(\\text{loc}, \\text{scale}^2)$.
+
+    Usable with SVI; CAVI raises ``NotImplementedError`` (it has no closed-form update for it).
+    """
+
+    loc: Array
+    scale: Array
+
+    conjugate = False
+
+    def distribution(self, shape: tuple[int, ...]) -> dist.Distribution:
+        loc = jnp.broadcast_to(self.loc, shape)
+        scale = jnp.broadcast_to(self.scale, shape)
+        return dist.LogNormal(loc, scale).to_event(len(shape))
+
+
+class GCMFAPrior(NamedTuple):
+    """All priors of the GCMFA; one field per prior site of the NumPyro model.
+
+    :param weights: prior on $\\pi$ (site ``"weights"``), :class:`DirichletPrior`.
+    :param ard: prior on the ARD precisions $\\rho_{s,j}$ of loading column j of component s
+        (site ``"ard_precision"``), :class:`GammaPrior`. Rows of $\\Lambda_s$ are
+        $N(0, \\mathrm{diag}(\\rho_s)^{-1})$ (Table 3).
+    :param means: prior on $\\mu_s$ (site ``"means"``), :class:`GaussianPrior` of length D.
+    :param centres: prior on $\\kappa_s$ (site ``"centres"``), :class:`GaussianPrior` of length d.
+    :param latent_precision: prior on the precisions $1/\\Sigma_{s,jj}$ (site
+        ``"latent_precision"``), :class:`GammaPrior`.
+    :param noise_precision: prior on $1/\\Psi_{ii}$ (site ``"noise_precision"``),
+        :class:`GammaPrior`, or ``None`` for a point estimate of $\\Psi$ (ML-II, as in Beal's VBMFA).
+    """
+
+    weights: DirichletPrior
+    ard: GammaPrior
+    means: GaussianPrior
+    centres: GaussianPrior
+    latent_precision: GammaPrior
+    noise_precision: GammaPrior | None
+
+
+def default_prior(data: Array | np.ndarray | None, latent_dim: int, *, dtype=jnp.float32) -> GCMFAPrior:
+    """The default, data-scaled priors (documented like scikit-learn's defaults).
+
+    - ``weights``: Dirichlet with concentration 1 per component (uniform over the simplex for any S).
+      Beal's VBMFA keeps the *total* concentration at 1 (alpha/S per component); a per-component
+      concentration makes the prior on each weight the same whatever S is, so the Dirichlet's share
+      of the bound changes with S only through the number of components.
+    - ``ard``: Gamma(1, 1) on each column precision, Beal's ``pa = pb = 1``.
+    - ``means``: N(data mean, diag(1 / data variance)), Beal's ``mean_mcl``/``nu_mcl`` initialisation:
+      component means spread like the data.
+    - ``centres``: N(0, I) on $\\kappa_s$: the global latent space is scaled to unit variance (LLE/PCA
+      initialisation rescales to unit variance, Appendix).
+    - ``latent_precision``: Gamma(1, 0.1): the mean precision 10 puts a component's latent spread
+      at about a third of the unit-variance latent space, while shape 1 keeps it weak.
+    - ``noise_precision``: Gamma(1, 1e-3 * data variance) per dimension: mean precision
+      1000 / variance, i.e. an expected noise standard deviation of ~3 % of the data's, shape 1
+      so the data dominate after a handful of points.
+
+    Args:
+      data: (N, D) training data, used only for the data-scaled defaults; ``None`` gives a unit-scale
+        prior (zero mean, unit variance) whose ``means`` length is broadcast later.
+      latent_dim: d (or d_max).
+      dtype: float dtype of the arrays.
+    """
+    del latent_dim  # the latent priors are per-dimension scalars broadcast to any d
+    if data is None:
+        mean, var = jnp.zeros((), dtype), jnp.ones((), dtype)
+    else:
+        x = np.asarray(data, dtype=np.float64)
+        mean = jnp.asarray(x.mean(axis=0), dtype)
+        var = jnp.asarray(np.maximum(x.var(axis=0), 1e-12), dtype)
+    one = jnp.ones((), dtype)
+    return GCMFAPrior(
+        weights=DirichletPrior(concentration=one),
+        ard=GammaPrior(shape=one, rate=one),
+        means=GaussianPrior(mean=mean, precision=1.0 / var),
+        centres=GaussianPrior(mean=jnp.zeros((), dtype), precision=one),
+        latent_precision=GammaPrior(shape=one, rate=jnp.asarray(0.1, dtype)),
+        noise_precision=GammaPrior(shape=one, rate=1e-3 * var),
+    )
+
+
+def check_conjugate(prior: GCMFAPrior) -> None:
+    """Raise ``NotImplementedError`` unless every prior has the conjugate family CAVI needs."""
+    expected = {
+        "weights": DirichletPrior,
+        "ard": GammaPrior,
+        "means": GaussianPrior,
+        "centres": GaussianPrior,
+        "latent_precision": GammaPrior,
+        "noise_precision": (GammaPrior, type(None)),
+    }
+    for name, family in expected.items():
+        value = getattr(prior, name)
+        if not isinstance(value, family):
+            raise NotImplementedError(
+                f"CAVI has no closed-form update for a {type(value).__name__} prior on '{name}'; "
+                f"use a conjugate prior ({getattr(family, '__name__', family)}) or SVI "
+                "(gcmfa.inference.svi)"
+            )
