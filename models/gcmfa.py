@@ -100,9 +100,12 @@ def gcmfa_model(
         ard = numpyro.sample("ard_precision", prior.ard.distribution((latent_dim,)))
         loadings = numpyro.sample(
             "loadings",
-            dist.Normal(0.0, jnp.broadcast_to(
-                (1.0 / jnp.sqrt(ard))[..., None, :], ard.shape[:-1] + (obs_dim, latent_dim)
-            )).to_event(2),
+            dist.Normal(
+                0.0,
+                jnp.broadcast_to(
+                    (1.0 / jnp.sqrt(ard))[..., None, :], ard.shape[:-1] + (obs_dim, latent_dim)
+                ),
+            ).to_event(2),
         )
         means = numpyro.sample("means", prior.means.distribution(obs_dim))
         centres = numpyro.sample("centres", prior.centres.distribution(latent_dim))

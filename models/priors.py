@@ -112,7 +112,9 @@ class GCMFAPrior(NamedTuple):
     noise_precision: GammaPrior | None
 
 
-def default_prior(data: Array | np.ndarray | None, latent_dim: int, *, dtype=jnp.float32) -> GCMFAPrior:
+def default_prior(
+    data: Array | np.ndarray | None, latent_dim: int, *, dtype=jnp.float32
+) -> GCMFAPrior:
     """The default, data-scaled priors (documented like scikit-learn's defaults).
 
     - ``weights``: Dirichlet with concentration 1 per component (uniform over the simplex for any S).

@@ -232,19 +232,19 @@ def look_at(centre, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]
 
 #: Default rig: (name, azimuth of the camera around the capture-area centre in degrees,
 #: horizontal distance from the centre in mm, height in mm). HumanEva-I's colour cameras C1-C3
-#: stand outside a roughly 3 m x 3 m capture area, about 3.5-5 m from its centre, at 1.5-2 m
+#: stand outside a roughly 3 m x 3 m capture area, about 5-6 m from its centre, at 1.5-2 m
 #: height, on three sides; these values copy that placement, not the exact calibrations.
 DEFAULT_RIG_LAYOUT = (
-    ("C1", -40.0, 4500.0, 1750.0),
-    ("C2", 50.0, 4200.0, 1650.0),
-    ("C3", 160.0, 4800.0, 1900.0),
+    ("C1", -40.0, 5600.0, 1750.0),
+    ("C2", 50.0, 5300.0, 1650.0),
+    ("C3", 160.0, 5900.0, 1900.0),
 )
 
 
 def default_rig(
     width: int = DEFAULT_WIDTH,
     height: int = DEFAULT_HEIGHT,
-    focal: float = 780.0,
+    focal: float = 600.0,
     target=(0.0, 0.0, 1000.0),
     kc=(-0.12, 0.08, 4e-4, -3e-4, 0.0),
     dtype=np.float64,
@@ -252,7 +252,7 @@ def default_rig(
     """Three cameras placed like HumanEva-I C1-C3 around a 3 m x 3 m capture area.
 
     All look at ``target`` (the area's centre at 1 m height), 640 x 480 pixels, focal ``focal``
-    pixels (a 45 degree horizontal field of view), zero skew, the principal point slightly off
+    pixels (a 56 degree horizontal field of view), zero skew, the principal point slightly off
     the image centre and a mild barrel distortion, like real calibrations.
 
     Returns:

@@ -1,0 +1,165 @@
+"""``gcmfa render MOCAP --out SEQ``: a multi-view silhouette sequence from motion capture.
+
+MOCAP is a BVH file, an AMC file (with ``--asf``), a DeepMimic clip, or ``ACTION:CLIP`` from the
+dataset registry (:mod:`gcmfa.tracking.datasets`). The clip is resampled to 60 Hz, posed on the
+capsule body model, centred in the capture area, rendered exactly in every camera (the default
+3-camera rig or ``--cameras`` .cal files), corrupted with ``--noise`` and written in the layout
+of :mod:`gcmfa.tracking.sequence`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+NOISE_CHOICES = ("none", "light", "realistic", "heavy")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "render",
+        help="render a multi-view silhouette sequence (+ calibration, ground truth) from mocap",
+        description=(
+            "Render silhouettes of the capsule body model posed by MOCAP in calibrated cameras, "
+            "corrupt them like background subtraction, and write SEQ/meta.json, "
+            "SEQ/calibration/*.cal, SEQ/silhouettes/<camera>/%%06d.png and SEQ/groundtruth.npz."
+        ),
+    )
+    p.add_argument(
+        "mocap",
+        metavar="MOCAP",
+        help="a .bvh file, an .amc file (with --asf), a DeepMimic clip, or ACTION:CLIP",
+    )
+    p.add_argument("--out", required=True, metavar="SEQ", help="output sequence folder")
+    p.add_argument("--asf", default=None, help="ASF skeleton of an AMC motion")
+    p.add_argument(
+        "--cameras",
+        nargs="+",
+        default=None,
+        metavar="FILE.cal",
+        help="HumanEva .cal files (camera names = file stems); default: the 3-camera rig",
+    )
+    p.add_argument("--width", type=int, default=640, help="image width (default 640)")
+    p.add_argument("--height", type=int, default=480, help="image height (default 480)")
+    p.add_argument(
+        "--noise",
+        default="realistic",
+        choices=NOISE_CHOICES,
+        help="background-subtraction noise level (default realistic)",
+    )
+    p.add_argument(
+        "--frames", default=None, metavar="A:B", help="frames A..B-1 (at 60 Hz) of the clip"
+    )
+    p.add_argument("--fps", type=float, default=60.0, help="frame rate to resample to (60)")
+    p.add_argument(
+        "--no-recentre",
+        action="store_true",
+        help="keep the clip's own world position (default: centre it in the capture area)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(func=run)
+
+
+def parse_frames(text: str | None, num_frames: int) -> tuple[int, int]:
+    """``A:B`` (Python slice bounds, either may be empty or negative) -> (start, stop)."""
+    from gcmfa.errors import InputError
+
+    if text is None:
+        return 0, num_frames
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise InputError(f"--frames: expected A:B, got {text!r}")
+    try:
+        a = int(parts[0]) if parts[0].strip() else None
+        b = int(parts[1]) if parts[1].strip() else None
+    except ValueError:
+        raise InputError(f"--frames: expected integers A:B, got {text!r}") from None
+    start, stop, _ = slice(a, b).indices(num_frames)
+    if stop <= start:
+        raise InputError(f"--frames: {text!r} selects no frame of a {num_frames}-frame clip")
+    return start, stop
+
+
+def load_motion(spec: str, asf: str | None, fps: float):
+    """Load MOCAP: a file path or ``ACTION:CLIP`` from the registry -> (Motion, source string)."""
+    from gcmfa.errors import InputError
+    from gcmfa.tracking import poses
+
+    path = Path(spec)
+    if path.exists() or path.suffix.lower() in (".bvh", ".amc", ".txt", ".json"):
+        return poses.load_file(path, asf=asf, target_fps=fps), str(path)
+    if ":" in spec:
+        try:
+            from gcmfa.tracking import datasets
+        except ModuleNotFoundError as err:
+            raise InputError(f"{spec}: the dataset registry is not available ({err})") from err
+        action, clip = spec.split(":", 1)
+        motion = datasets.load_clip(action, clip, target_fps=fps)
+        return motion, spec
+    raise InputError(f"{spec}: no such mocap file, and not ACTION:CLIP")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from gcmfa.errors import InputError
+    from gcmfa.tracking.camera import default_rig, read_cal, stack_cameras
+    from gcmfa.tracking.render import render_sequence
+
+    if args.width < 16 or args.height < 16:
+        raise InputError("--width/--height: images must be at least 16x16 pixels")
+    motion, source = load_motion(args.mocap, args.asf, args.fps)
+    start, stop = parse_frames(args.frames, motion.num_frames)
+    if args.cameras:
+        names = [Path(f).stem for f in args.cameras]
+        if len(set(names)) != len(names):
+            raise InputError("--cameras: two calibration files have the same name")
+        cameras = stack_cameras([read_cal(f) for f in args.cameras])
+    else:
+        names, cameras = default_rig()
+        if (args.width, args.height) != (640, 480):  # the same views at another resolution
+            scale = np.array([args.width / 640.0, args.height / 480.0])
+            cameras = cameras._replace(
+                fc=cameras.fc * scale[0], cc=(cameras.cc + 0.5) * scale - 0.5
+            )
+    meta = render_sequence(
+        args.out,
+        np.asarray(motion.pose)[start:stop],
+        np.asarray(motion.heading)[start:stop],
+        np.asarray(motion.pelvis)[start:stop],
+        motion.skeleton,
+        camera_names=names,
+        cameras=cameras,
+        width=args.width,
+        height=args.height,
+        fps=float(motion.fps),
+        noise=args.noise,
+        seed=args.seed,
+        source=source,
+        recentre=not args.no_recentre,
+        first_frame=start,
+        progress=sys.stderr.isatty(),
+    )
+    summary = {
+        "out": str(args.out),
+        "source": source,
+        "frames": meta["frames"],
+        "first_frame": start,
+        "cameras": meta["cameras"],
+        "width": meta["width"],
+        "height": meta["height"],
+        "fps": meta["fps"],
+        "noise": meta["noise"],
+        "dropped": meta["dropped"],
+        "seed": args.seed,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"rendered {meta['frames']} frames x {len(meta['cameras'])} cameras "
+            f"({meta['noise']} noise, {meta['dropped']} dropped) to {args.out}"
+        )
+    return 0

@@ -1,0 +1,396 @@
+"""The complete variational lower bound F of the GCMFA, with every constant (paper Eq. 11).
+
+F is the ELBO of the NumPyro model :func:`gcmfa.models.gcmfa.gcmfa_model` (same densities: Gamma
+with rate, Normal loading rows with precision $\\rho_s$, diagonal Gaussians for $\\mu_s$,
+$\\kappa_s$, $g_n \\mid s_n$ and $x_n \\mid g_n, s_n$) under the mean-field guide of
+:mod:`gcmfa.inference.posterior`, with $q(s_n)$ enumerated exactly:
+
+.. math::
+
+    F = \\sum_{n,s} r_{ns} \\big( E[\\log p(x_n \\mid g_n, s)] + E[\\log p(g_n \\mid s)]
+        + E[\\log \\pi_s] - \\log r_{ns} \\big) + \\sum_n H[q(g_n)]
+        - KL_\\pi - \\sum_s (KL_{\\Lambda\\mu,s} + KL_{\\rho,s} + KL_{\\kappa,s} + KL_{\\tau,s}) - KL_\\psi
+
+Only active components and latent dimensions enter (masked exactly: the Dirichlet is over the
+active components, and every sum over j runs over the active dimensions), so F equals the ELBO of
+the compact model. Expected quadratics use all second moments (Beal 2003, ch. 4; notes
+``model_anchors.md`` §2): with $w_{si} = [\\Lambda_{si\\cdot}, \\mu_{si}]$ and
+$h_{ns} = [g_n - \\kappa_s; 1]$,
+
+.. math::
+
+    E[(x_{ni} - w_{si}^T h_{ns})^2] = x_{ni}^2 - 2 x_{ni} \\bar w_{si}^T \\bar h_{ns}
+        + \\mathrm{tr}(E[w_{si} w_{si}^T]\\, E[h_{ns} h_{ns}^T]),\\quad
+    E[h h^T]_{gg} = C_n + C_{\\kappa,s} + (m_n - \\bar\\kappa_s)(m_n - \\bar\\kappa_s)^T,
+
+since $w$, $g_n$ and $\\kappa_s$ are independent under q. The KL and entropy helpers are in this
+module and tested against scipy / NumPyro (``tests/inference/test_kl_helpers.py``).
+
+References:
+  Li, Tian, Sclaroff, Yang. IJCV 87(1), 2010, Eqs. 10-11 and the Appendix.
+  Beal. Variational algorithms for approximate Bayesian inference. PhD thesis, UCL, 2003, ch. 4.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+from jax.scipy.special import digamma, gammaln, xlogy
+
+from gcmfa.inference.posterior import (
+    ELBOTerms,
+    LocalPosterior,
+    Posterior,
+    QPoint,
+    expected_log_precision,
+    expected_log_weights,
+    expected_precision,
+)
+from gcmfa.models.priors import GCMFAPrior
+
+LOG_2PI = 1.8378770664093453  # log(2 pi)
+
+__all__ = [
+    "ELBOTerms",
+    "Moments",
+    "component_shares",
+    "elbo",
+    "elbo_terms",
+    "expected_log_terms",
+    "gaussian_entropy",
+    "kl_dirichlet",
+    "kl_gamma",
+    "kl_gaussian_diag_prior",
+    "masked_logdet",
+    "moments",
+]
+
+
+# ----------------------------------------------------------------------------- KL / entropy
+
+
+def kl_gamma(shape_q: Array, rate_q: Array, shape_p: Array, rate_p: Array) -> Array:
+    """Elementwise $KL[\\mathrm{Gamma}(a, b) \\| \\mathrm{Gamma}(a_0, b_0)]$ (shape, **rate**).
+
+    $(a - a_0)\\psi(a) - \\log\\Gamma(a) + \\log\\Gamma(a_0) + a_0(\\log b - \\log b_0) + a (b_0 - b)/b$.
+    """
+    return (
+        (shape_q - shape_p) * digamma(shape_q)
+        - gammaln(shape_q)
+        + gammaln(shape_p)
+        + shape_p * (jnp.log(rate_q) - jnp.log(rate_p))
+        + shape_q * (rate_p - rate_q) / rate_q
+    )
+
+
+def kl_dirichlet(alpha_q: Array, alpha_p: Array, mask: Array | None = None) -> Array:
+    """$KL[\\mathrm{Dir}(\\alpha) \\| \\mathrm{Dir}(\\alpha_0)]$ over the entries where ``mask`` is true.
+
+    Args:
+      alpha_q: (K,) posterior concentration.
+      alpha_p: (K,) prior concentration.
+      mask: (K,) bool; the distributions live on the simplex of the masked entries only.
+    """
+    if mask is None:
+        mask = jnp.ones(alpha_q.shape, bool)
+    a = jnp.where(mask, alpha_q, 1.0)
+    a0 = jnp.where(mask, alpha_p, 1.0)
+    total = jnp.sum(jnp.where(mask, a, 0.0))
+    total0 = jnp.sum(jnp.where(mask, a0, 0.0))
+    per = -gammaln(a) + gammaln(a0) + (a - a0) * (digamma(a) - digamma(total))
+    return gammaln(total) - gammaln(total0) + jnp.sum(jnp.where(mask, per, 0.0))
+
+
+def masked_logdet(cov: Array, mask: Array) -> Array:
+    """$\\log\\det$ of the sub-matrix of ``cov`` on the ``mask`` rows/columns, (...,).
+
+    Args:
+      cov: (..., p, p) symmetric positive definite on the masked block.
+      mask: (p,) bool.
+    """
+    m = mask.astype(cov.dtype)
+    eye = jnp.eye(cov.shape[-1], dtype=cov.dtype)
+    sub = cov * m[:, None] * m[None, :] + eye * (1.0 - m)
+    chol = jnp.linalg.cholesky(sub)
+    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
+
+
+def gaussian_entropy(logdet: Array, dim: Array) -> Array:
+    """Entropy of a ``dim``-dimensional Gaussian with covariance log-determinant ``logdet``."""
+    return 0.5 * dim * (1.0 + LOG_2PI) + 0.5 * logdet
+
+
+def kl_gaussian_diag_prior(
+    mean: Array, cov: Array, prior_mean: Array, prior_precision: Array, mask: Array
+) -> Array:
+    """$KL[N(m, C) \\| N(m_0, \\mathrm{diag}(\\beta)^{-1})]$ on the ``mask`` coordinates, (...,).
+
+    Args:
+      mean: (..., p); cov: (..., p, p); prior_mean, prior_precision: broadcastable to (..., p);
+      mask: (p,) bool.
+    """
+    m = mask.astype(mean.dtype)
+    diag = jnp.diagonal(cov, axis1=-2, axis2=-1)
+    quad = jnp.sum(m * prior_precision * (diag + (mean - prior_mean) ** 2), axis=-1)
+    log_prec = jnp.sum(m * jnp.log(jnp.broadcast_to(prior_precision, mean.shape)), axis=-1)
+    return 0.5 * (quad - jnp.sum(m) - log_prec - masked_logdet(cov, mask))
+
+
+# ----------------------------------------------------------------------------- moments
+
+
+class Moments(NamedTuple):
+    """Masked posterior moments shared by the bound and the CAVI updates (K, d capacity).
+
+    :param dim_mask: (d,) float, 1 on active latent dimensions.
+    :param aug_mask: (d+1,) float, ``[dim_mask, 1]`` (the last entry is the mean $\\mu$).
+    :param w: $E[w_{si}]$, (K, D, d+1), zero on inactive dimensions.
+    :param w_cov: $\\mathrm{Cov}[w_{si}]$, (K, D, d+1, d+1), zero on inactive dimensions.
+    :param w_outer: $E[w_{si} w_{si}^T]$, (K, D, d+1, d+1).
+    :param psi: $E[\\psi_i]$, (D,).
+    :param log_psi: $E[\\log\\psi_i]$, (D,).
+    :param q_mat: $Q_s = \\sum_i E[\\psi_i] E[w_{si} w_{si}^T]$, (K, d+1, d+1).
+    :param tau: $E[\\tau_{sj}]$ masked, (K, d).
+    :param log_tau: $E[\\log\\tau_{sj}]$ masked, (K, d).
+    :param kappa: $E[\\kappa_s]$ masked, (K, d).
+    :param kappa_cov: $\\mathrm{Cov}[\\kappa_s]$ masked, (K, d, d).
+    :param log_weights: $E[\\log\\pi_s]$, (K,), 0 on inactive components.
+    """
+
+    dim_mask: Array
+    aug_mask: Array
+    w: Array
+    w_cov: Array
+    w_outer: Array
+    psi: Array
+    log_psi: Array
+    q_mat: Array
+    tau: Array
+    log_tau: Array
+    kappa: Array
+    kappa_cov: Array
+    log_weights: Array
+
+
+def moments(posterior: Posterior) -> Moments:
+    """Compute the masked moments of the global factors (see :class:`Moments`)."""
+    dtype = posterior.loadings.mean.dtype
+    dm = posterior.active_dims.astype(dtype)
+    am = jnp.concatenate([dm, jnp.ones((1,), dtype)])
+    w = posterior.loadings.mean * am
+    w_cov = posterior.loadings.cov * am[:, None] * am[None, :]
+    w_outer = w_cov + w[..., :, None] * w[..., None, :]
+    psi = expected_precision(posterior.noise_precision)
+    log_psi = expected_log_precision(posterior.noise_precision)
+    q_mat = jnp.einsum("i,sijk->sjk", psi, w_outer)
+    tau = expected_precision(posterior.latent_precision) * dm
+    log_tau = expected_log_precision(posterior.latent_precision) * dm
+    kappa = posterior.centres.mean * dm
+    kappa_cov = posterior.centres.cov * dm[:, None] * dm[None, :]
+    log_w = expected_log_weights(posterior.weights, posterior.active)
+    return Moments(
+        dm, am, w, w_cov, w_outer, psi, log_psi, q_mat, tau, log_tau, kappa, kappa_cov, log_w
+    )
+
+
+def masked_local(local: LocalPosterior, posterior: Posterior) -> LocalPosterior:
+    """Zero the inactive components' responsibilities and the inactive dimensions of q(g)."""
+    dtype = local.latent_mean.dtype
+    dm = posterior.active_dims.astype(dtype)
+    return LocalPosterior(
+        resp=jnp.where(posterior.active[None, :], local.resp, 0.0),
+        latent_mean=local.latent_mean * dm,
+        latent_cov=local.latent_cov * dm[:, None] * dm[None, :],
+    )
+
+
+def expected_log_terms(
+    posterior: Posterior, local: LocalPosterior, data: Array, mom: Moments | None = None
+) -> tuple[Array, Array]:
+    """Per (n, s) expected log densities under q(g_n) and the global factors.
+
+    Returns:
+      loglik: $E[\\log N(x_n \\mid \\mu_s + \\Lambda_s(g_n - \\kappa_s), \\Psi)]$, (N, K).
+      latent_loglik: $E[\\log N(g_n \\mid \\kappa_s, \\Sigma_s)]$ over active dims, (N, K).
+      Both are 0 on inactive components.
+    """
+    if mom is None:
+        mom = moments(posterior)
+    local = masked_local(local, posterior)
+    x, m, c = data, local.latent_mean, local.latent_cov
+    obs_dim = x.shape[-1]
+    d_act = jnp.sum(mom.dim_mask)
+    kap, kcov, q = mom.kappa, mom.kappa_cov, mom.q_mat
+    qgg, qg1, q11 = q[:, :-1, :-1], q[:, :-1, -1], q[:, -1, -1]
+
+    # -2 sum_i psi_i x_ni wbar_si^T hbar_ns, hbar_ns = [m_n - kappa_s; 1]
+    a = jnp.einsum("ni,sij->nsj", x * mom.psi, mom.w)  # (N, K, d+1)
+    cross = (
+        jnp.einsum("nsj,nj->ns", a[..., :-1], m)
+        - jnp.einsum("nsj,sj->ns", a[..., :-1], kap)
+        + a[..., -1]
+    )
+    # tr(Q_s E[h h^T]): tr(Qgg (C_n + Ck_s)) + d^T Qgg d + 2 Qg1^T d + Q11, d = m_n - kappa_s
+    quad = (
+        jnp.einsum("sjk,njk->ns", qgg, c)
+        + jnp.einsum("sjk,sjk->s", qgg, kcov)[None]
+        + jnp.einsum("nj,sjk,nk->ns", m, qgg, m)
+        - 2.0 * jnp.einsum("nj,sjk,sk->ns", m, qgg, kap)
+        + jnp.einsum("sj,sjk,sk->s", kap, qgg, kap)[None]
+        + 2.0 * (m @ qg1.T - jnp.sum(qg1 * kap, axis=-1)[None])
+        + q11[None]
+    )
+    energy = jnp.sum(x * x * mom.psi, axis=-1)[:, None] - 2.0 * cross + quad
+    loglik = 0.5 * (jnp.sum(mom.log_psi) - obs_dim * LOG_2PI) - 0.5 * energy
+
+    # sum_j tau_sj E[(g_nj - kappa_sj)^2] over active j
+    g2 = jnp.diagonal(c, axis1=-2, axis2=-1) + m * m  # (N, d)
+    k2 = jnp.diagonal(kcov, axis1=-2, axis2=-1) + kap * kap  # (K, d)
+    genergy = g2 @ mom.tau.T - 2.0 * m @ (mom.tau * kap).T + jnp.sum(mom.tau * k2, axis=-1)[None]
+    latent_loglik = 0.5 * (jnp.sum(mom.log_tau, axis=-1)[None] - d_act * LOG_2PI) - 0.5 * genergy
+    active = posterior.active[None, :]
+    return jnp.where(active, loglik, 0.0), jnp.where(active, latent_loglik, 0.0)
+
+
+# ----------------------------------------------------------------------------- the bound
+
+
+def _prior_vectors(prior: GCMFAPrior, num_components: int, latent_dim: int, obs_dim: int, dtype):
+    """Broadcast the prior hyperparameters to their full shapes."""
+
+    def b(v, shape):
+        return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
+
+    return dict(
+        u=b(prior.weights.concentration, (num_components,)),
+        ard_a=b(prior.ard.shape, (num_components, latent_dim)),
+        ard_b=b(prior.ard.rate, (num_components, latent_dim)),
+        mu0=b(prior.means.mean, (obs_dim,)),
+        mu_prec=b(prior.means.precision, (obs_dim,)),
+        kappa0=b(prior.centres.mean, (latent_dim,)),
+        kappa_prec=b(prior.centres.precision, (latent_dim,)),
+        tau_a=b(prior.latent_precision.shape, (num_components, latent_dim)),
+        tau_b=b(prior.latent_precision.rate, (num_components, latent_dim)),
+        psi_a=None if prior.noise_precision is None else b(prior.noise_precision.shape, (obs_dim,)),
+        psi_b=None if prior.noise_precision is None else b(prior.noise_precision.rate, (obs_dim,)),
+    )
+
+
+def prior_vectors(prior: GCMFAPrior, posterior: Posterior) -> dict:
+    """The prior hyperparameters broadcast to the posterior's capacity shapes (a dict of arrays)."""
+    k, obs_dim, d1 = posterior.loadings.mean.shape
+    return _prior_vectors(prior, k, d1 - 1, obs_dim, posterior.loadings.mean.dtype)
+
+
+def _kl_loadings(posterior: Posterior, mom: Moments, pv: dict) -> Array:
+    """$\\sum_{s \\in A} \\sum_i E_{q(\\rho)} KL[q(w_{si}) \\| p(\\Lambda_{si} \\mid \\rho_s) p(\\mu_{si})]$."""
+    dm = mom.dim_mask
+    d_act = jnp.sum(dm)
+    e_rho = expected_precision(posterior.ard_precision) * dm  # (K, d)
+    e_log_rho = expected_log_precision(posterior.ard_precision) * dm
+    w2 = jnp.diagonal(mom.w_outer, axis1=-2, axis2=-1)  # (K, D, d+1), E[w^2]
+    mu_sq = mom.w_cov[..., -1, -1] + (mom.w[..., -1] - pv["mu0"]) ** 2  # (K, D)
+    # -E[log p(w_si)]
+    neg_log_p = (
+        0.5 * (d_act + 1.0) * LOG_2PI
+        - 0.5 * (jnp.sum(e_log_rho, axis=-1)[:, None] + jnp.log(pv["mu_prec"])[None])
+        + 0.5 * (jnp.einsum("sj,sij->si", e_rho, w2[..., :-1]) + pv["mu_prec"] * mu_sq)
+    )
+    aug_active = mom.aug_mask > 0
+    ent = gaussian_entropy(masked_logdet(posterior.loadings.cov, aug_active), d_act + 1.0)
+    per_comp = jnp.sum(neg_log_p - ent, axis=-1)
+    return jnp.sum(jnp.where(posterior.active, per_comp, 0.0))
+
+
+def _gamma_kl_sum(q, a0, b0, comp_mask, dim_mask) -> Array:
+    kl = kl_gamma(q.shape, q.rate, a0, b0)
+    return jnp.sum(jnp.where(comp_mask[:, None] & dim_mask[None, :], kl, 0.0))
+
+
+def elbo_terms(
+    posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
+) -> ELBOTerms:
+    """The bound F as named terms (see :class:`gcmfa.inference.posterior.ELBOTerms`).
+
+    Args:
+      posterior: global factors (capacity K, d).
+      local: q(s_n) q(g_n), (N, K) and (N, d).
+      data: x, (N, D).
+      prior: the conjugate priors (:func:`gcmfa.models.priors.check_conjugate`).
+    """
+    mom = moments(posterior)
+    pv = prior_vectors(prior, posterior)
+    local = masked_local(local, posterior)
+    loglik, latent_ll = expected_log_terms(posterior, local, data, mom)
+    r = local.resp
+    act = posterior.active
+    dims = posterior.active_dims
+    d_act = jnp.sum(mom.dim_mask)
+
+    expected_loglik = jnp.sum(r * loglik)
+    latent_loglik = jnp.sum(r * latent_ll)
+    assignment_loglik = jnp.sum(r * mom.log_weights[None])
+    assignment_entropy = -jnp.sum(jnp.where(act[None], xlogy(r, r), 0.0))
+    latent_entropy = jnp.sum(gaussian_entropy(masked_logdet(local.latent_cov, dims), d_act))
+
+    kl_w = kl_dirichlet(posterior.weights.concentration, pv["u"], act)
+    kl_l = _kl_loadings(posterior, mom, pv)
+    kl_a = _gamma_kl_sum(posterior.ard_precision, pv["ard_a"], pv["ard_b"], act, dims)
+    kl_c = kl_gaussian_diag_prior(
+        posterior.centres.mean, posterior.centres.cov, pv["kappa0"], pv["kappa_prec"], dims
+    )
+    kl_c = jnp.sum(jnp.where(act, kl_c, 0.0))
+    kl_t = _gamma_kl_sum(posterior.latent_precision, pv["tau_a"], pv["tau_b"], act, dims)
+    if isinstance(posterior.noise_precision, QPoint) or pv["psi_a"] is None:
+        kl_n = jnp.zeros((), data.dtype)
+    else:
+        q = posterior.noise_precision
+        kl_n = jnp.sum(kl_gamma(q.shape, q.rate, pv["psi_a"], pv["psi_b"]))
+    return ELBOTerms(
+        expected_loglik=expected_loglik,
+        latent_loglik=latent_loglik,
+        assignment_loglik=assignment_loglik,
+        assignment_entropy=assignment_entropy,
+        latent_entropy=latent_entropy,
+        kl_weights=kl_w,
+        kl_loadings=kl_l,
+        kl_ard=kl_a,
+        kl_centres=kl_c,
+        kl_latent_precision=kl_t,
+        kl_noise=kl_n,
+    )
+
+
+def elbo(posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior) -> Array:
+    """F, the complete lower bound (scalar); see :func:`elbo_terms`."""
+    return elbo_terms(posterior, local, data, prior).total()
+
+
+def component_shares(
+    posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
+) -> Array:
+    """Per-component share $F_s$ of the bound for the split heuristic (paper Sect. 5.1.1), (K,).
+
+    $F_s$ is "the last bracketed term of Eq. 10 normalised by $\\sum_n q(s_n)$":
+
+    .. math::
+
+        F_s = \\frac{\\sum_n r_{ns} \\big(E[\\log p(x_n \\mid g_n, s)] + E[\\log p(g_n \\mid s)]
+              + E[\\log\\pi_s] - \\log r_{ns} + H[q(g_n)]\\big)}{\\sum_n r_{ns}}
+
+    The entropy of q(g_n) (not per component in the GCMFA) is shared out by $r_{ns}$, so that
+    $\\sum_s N_s F_s$ is exactly the local part of F. Inactive components (and active ones with no
+    responsibility mass) get $+\\infty$, so $\\exp(-\\omega F_s) = 0$ for them.
+    """
+    mom = moments(posterior)
+    local = masked_local(local, posterior)
+    loglik, latent_ll = expected_log_terms(posterior, local, data, mom)
+    r = local.resp
+    d_act = jnp.sum(mom.dim_mask)
+    ent = gaussian_entropy(masked_logdet(local.latent_cov, posterior.active_dims), d_act)
+    per = r * (loglik + latent_ll + mom.log_weights[None] + ent[:, None]) - xlogy(r, r)
+    mass = jnp.sum(r, axis=0)
+    ok = posterior.active & (mass > 0)
+    return jnp.where(ok, jnp.sum(per, axis=0) / jnp.where(ok, mass, 1.0), jnp.inf)

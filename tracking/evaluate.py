@@ -1,0 +1,143 @@
+"""HumanEva's 3D error (``error.m``): mean Euclidean distance (mm) over the 15 markers per frame.
+
+``@body_pose/error.m`` (Sigal & Black; ``notes/tracking_anchors.md`` §2.1) averages, per frame, the
+distances between the true and the estimated positions of 15 virtual markers (thorax, pelvis,
+shoulders, elbows, wrists, hips, knees, ankles, head), skipping a marker that either pose lacks;
+the sequence score is the mean and standard deviation of the per-frame errors. On a tree model the
+"mean of two distances" of thorax/elbows/knees reduces to one distance because proximal and
+distal points coincide; the markers here come from
+``gcmfa.tracking.kinematics.markers_from_joints`` in the order of ``MARKER_NAMES``.
+
+A marker that is NaN in either array is skipped (HumanEva's disabled joints); a frame with no
+usable marker is left out of the sequence statistics and reported as NaN (``null`` in JSON).
+The standard deviation is the population one (``np.std``, ddof=0), as Matlab's ``std(x, 1)``;
+HumanEva's example scripts print ``mean`` and ``std`` of the per-frame errors.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gcmfa.errors import InputError
+
+
+class SequenceError(NamedTuple):
+    """Error statistics of one tracked sequence.
+
+    Attributes:
+      per_frame_mm: (T,) mean marker error of each frame (NaN where no marker is usable).
+      mean_mm: mean of the finite per-frame errors.
+      sd_mm: their standard deviation (ddof=0).
+      frames: (T,) frame indices.
+    """
+
+    per_frame_mm: np.ndarray
+    mean_mm: float
+    sd_mm: float
+    frames: np.ndarray
+
+
+def per_frame_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """HumanEva ``error.m``: per-frame mean over markers of the 3D Euclidean distance.
+
+    Args:
+      estimate: (T, M, 3) mm estimated marker positions (M = 15 for HumanEva).
+      truth: (T, M, 3) mm true positions.
+
+    Returns:
+      (T,) mm; NaN for a frame where no marker is finite in both.
+    """
+    estimate = np.asarray(estimate, np.float64)
+    truth = np.asarray(truth, np.float64)
+    if estimate.shape != truth.shape or estimate.ndim != 3 or estimate.shape[-1] != 3:
+        raise InputError(
+            f"markers: estimate {estimate.shape} and ground truth {truth.shape} must both be "
+            "(T, M, 3)"
+        )
+    dist = np.linalg.norm(estimate - truth, axis=-1)  # (T, M)
+    ok = np.isfinite(dist)
+    count = ok.sum(axis=1)
+    total = np.where(ok, dist, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def sequence_error(
+    estimate: np.ndarray, truth: np.ndarray, frames: np.ndarray | None = None
+) -> SequenceError:
+    """Per-frame errors and their sequence mean and standard deviation (Table 6's numbers).
+
+    Args:
+      estimate: (T, M, 3) mm.
+      truth: (T, M, 3) mm.
+      frames: (T,) frame indices (default 0..T-1).
+
+    Returns:
+      :class:`SequenceError`.
+    """
+    err = per_frame_error(estimate, truth)
+    frames = np.arange(err.shape[0]) if frames is None else np.asarray(frames)
+    good = err[np.isfinite(err)]
+    mean = float(good.mean()) if good.size else float("nan")
+    sd = float(good.std()) if good.size else float("nan")
+    return SequenceError(err, mean, sd, frames)
+
+
+def error_summary(err: SequenceError) -> dict:
+    """JSON-able summary: ``mean_mm``, ``sd_mm``, ``per_frame_mm`` (NaN -> null), ``frames``."""
+
+    def clean(x):
+        return None if not np.isfinite(x) else float(x)
+
+    return {
+        "mean_mm": clean(err.mean_mm),
+        "sd_mm": clean(err.sd_mm),
+        "per_frame_mm": [clean(x) for x in err.per_frame_mm],
+        "frames": [int(f) for f in err.frames],
+    }
+
+
+def load_result(path) -> dict:
+    """Read a tracking result ``.npz`` (``markers`` (T, 15, 3), ``pose``, ``pelvis``, ...).
+
+    Raises:
+      InputError: unreadable, or without a (T, M, 3) ``markers`` array.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such result file") from None
+    except (OSError, ValueError, EOFError) as err:
+        raise InputError(f"{path}: cannot read a result .npz ({err})") from err
+    m = out.get("markers")
+    if m is None or m.ndim != 3 or m.shape[-1] != 3:
+        raise InputError(f"{path}: expected an array 'markers' of shape (T, M, 3)")
+    return out
+
+
+def evaluate_result(result: dict, groundtruth: dict, source: str = "result") -> SequenceError:
+    """Compare a result with a sequence's ground truth over their common frames.
+
+    The result's ``frames`` (if present) index the ground truth; otherwise frame t of the result
+    is frame t of the sequence.
+
+    Raises:
+      InputError: the marker counts differ, or the result has more frames than the ground truth.
+    """
+    est = np.asarray(result["markers"], np.float64)
+    gt = np.asarray(groundtruth["markers"], np.float64)
+    frames = np.asarray(result.get("frames", np.arange(est.shape[0])), np.int64)
+    if est.shape[1:] != gt.shape[1:]:
+        raise InputError(
+            f"{source}: markers are {est.shape[1:]}, ground truth markers are {gt.shape[1:]}"
+        )
+    if frames.shape[0] != est.shape[0] or frames.min(initial=0) < 0 or (
+        frames.size and frames.max() >= gt.shape[0]
+    ):
+        raise InputError(
+            f"{source}: frames do not index the ground truth ({gt.shape[0]} frames)"
+        )
+    return sequence_error(est, gt[frames], frames)

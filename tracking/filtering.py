@@ -1,0 +1,304 @@
+"""What the three trackers share: the estimate type, the tracking prior, the root initialiser and
+the frame loop.
+
+A tracker (MHT, APF, GPLVM-PF) is an object with two methods,
+
+- ``init(key, obs, start=None) -> (state, TrackEstimate)`` for frame 0: from the silhouettes
+  alone (``start=None``, the default) or from a given state (``--init-from-groundtruth``);
+- ``step(key, state, obs) -> (state, TrackEstimate)`` for every later frame; ``obs=None``
+  (no usable silhouette in this frame) means prediction only,
+
+each backed by one jitted call per frame over all its particles / modes / hypotheses. They all
+score hypotheses with the same likelihood, ``log_lik(pose (H, D), heading (H,), pelvis (H, 3),
+obs) -> (H,)`` (:func:`gcmfa.tracking.likelihood.make_log_likelihood_fn`).
+
+:class:`TrackingPrior` is what the trackers learn from the training mocap besides the GCMFA: root
+dynamics (Sect. 7), the per-frame pose change (APF diffusion), pose bounds (APF joint limits) and
+a subsample of training poses (APF/GPLVM initialisation, GPLVM fit). It is saved next to the model
+(``MODEL.tracking.npz``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from gcmfa.atomic import atomic_file
+from gcmfa.errors import InputError
+from gcmfa.tracking.dynamics import (
+    DampedVelocity,
+    RootDynamics,
+    default_root_dynamics,
+    fit_damped_velocity,
+    fit_root_dynamics,
+    pose_step_std,
+    root_dynamics_from_dict,
+    root_dynamics_to_dict,
+)
+
+LogLikFn = Callable[[Array, Array, Array, Any], Array]
+TRACKING_PRIOR_VERSION = 1
+
+
+class TrackEstimate(NamedTuple):
+    """The state estimate of one frame: pose (D,), heading () rad, pelvis (3,) mm."""
+
+    pose: Array
+    heading: Array
+    pelvis: Array
+
+
+class TrackingPrior(NamedTuple):
+    """What the trackers learn from training mocap (NumPy arrays).
+
+    Attributes:
+      root: :class:`~gcmfa.tracking.dynamics.RootDynamics` of pelvis and heading.
+      pose_step_std: (D,) rms one-frame change of each pose coordinate.
+      pose_low, pose_high: (D,) bounds of the training poses (widened by 10 % of the range).
+      poses: (N, D) training poses (a subsample in temporal order), for initialisation and the
+        GPLVM.
+      clip_ids: (N,) int, which clip each of ``poses`` comes from.
+      stride: () int, frames between consecutive rows of ``poses`` within one clip.
+    """
+
+    root: RootDynamics
+    pose_step_std: np.ndarray
+    pose_low: np.ndarray
+    pose_high: np.ndarray
+    poses: np.ndarray
+    clip_ids: np.ndarray
+    stride: int
+
+    @property
+    def pose_dim(self) -> int:
+        return int(self.pose_step_std.shape[0])
+
+
+def tracking_prior_from_clips(
+    poses: list[np.ndarray],
+    pelvis: list[np.ndarray] | None = None,
+    heading: list[np.ndarray] | None = None,
+    max_poses: int = 500,
+) -> TrackingPrior:
+    """Learn a :class:`TrackingPrior` from training clips.
+
+    Args:
+      poses: clips, each (T_i, D).
+      pelvis: the clips' pelvis trajectories (T_i, 3) mm, or ``None`` (default root dynamics).
+      heading: the clips' headings (T_i,) rad, or ``None``.
+      max_poses: size of the stored pose subsample (every ``stride``-th frame of every clip).
+
+    Returns:
+      :class:`TrackingPrior`.
+    """
+    poses = [np.asarray(p, np.float64) for p in poses if len(p) > 0]
+    if not poses:
+        raise InputError("training data: no poses")
+    all_poses = np.concatenate(poses)
+    if not np.all(np.isfinite(all_poses)):
+        raise InputError("training data: poses contain NaN or inf")
+    lo, hi = all_poses.min(axis=0), all_poses.max(axis=0)
+    margin = 0.1 * (hi - lo) + 1e-3
+    if pelvis is not None and heading is not None:
+        root = fit_root_dynamics(pelvis, heading)
+    else:
+        root = default_root_dynamics()
+    stride = max(1, int(np.ceil(all_poses.shape[0] / max_poses)))
+    sub = [p[::stride] for p in poses]
+    ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(sub)])
+    return TrackingPrior(
+        root=root,
+        pose_step_std=pose_step_std(poses),
+        pose_low=lo - margin,
+        pose_high=hi + margin,
+        poses=np.concatenate(sub)[:max_poses],
+        clip_ids=ids[:max_poses].astype(np.int64),
+        stride=stride,
+    )
+
+
+def save_tracking_prior(path, prior: TrackingPrior, meta: dict | None = None) -> None:
+    """Write a :class:`TrackingPrior` as ``.npz`` + JSON header (atomic, no pickle)."""
+    header = {
+        "format": "gcmfa-tracking-prior",
+        "format_version": TRACKING_PRIOR_VERSION,
+        "root": root_dynamics_to_dict(prior.root),
+        "stride": int(prior.stride),
+        **(meta or {}),
+    }
+    with atomic_file(path) as tmp:
+        np.savez(
+            tmp,
+            header=np.asarray(json.dumps(header)),
+            pose_step_std=prior.pose_step_std,
+            pose_low=prior.pose_low,
+            pose_high=prior.pose_high,
+            poses=prior.poses,
+            clip_ids=prior.clip_ids,
+        )
+
+
+def load_tracking_prior(path) -> TrackingPrior:
+    """Read what :func:`save_tracking_prior` wrote.
+
+    Raises:
+      InputError: unreadable, another format or version, or missing arrays.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        header = json.loads(str(arrays["header"]))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such tracking prior file") from None
+    except (OSError, ValueError, KeyError, EOFError) as err:
+        raise InputError(f"{path}: not a tracking prior file ({err})") from err
+    if header.get("format") != "gcmfa-tracking-prior":
+        raise InputError(f"{path}: not a tracking prior file")
+    if header.get("format_version") != TRACKING_PRIOR_VERSION:
+        raise InputError(f"{path}: tracking prior format_version {header.get('format_version')}")
+    try:
+        return TrackingPrior(
+            root=root_dynamics_from_dict(header["root"]),
+            pose_step_std=arrays["pose_step_std"],
+            pose_low=arrays["pose_low"],
+            pose_high=arrays["pose_high"],
+            poses=arrays["poses"],
+            clip_ids=arrays["clip_ids"],
+            stride=int(header["stride"]),
+        )
+    except KeyError as err:
+        raise InputError(f"{path}: missing {err}") from err
+
+
+def latent_damping(trajectories: list[np.ndarray]) -> DampedVelocity:
+    """Constant-velocity model of latent trajectories (all d coordinates share one damping)."""
+    d = np.asarray(trajectories[0]).shape[-1]
+    return fit_damped_velocity(trajectories, groups=[list(range(d))], min_noise_std=1e-4)
+
+
+# ----------------------------------------------------------------------------- initial root
+
+
+def triangulate_silhouettes(obs, cameras) -> np.ndarray:
+    """A first guess of the body centre: the 3-D point nearest to the rays through the silhouette
+    centroids of the valid cameras (least squares; lens distortion and skew are ignored).
+
+    Args:
+      obs: a :class:`gcmfa.tracking.observations.FrameObservation` (samples (C, S, 2), valid (C,)).
+      cameras: stacked cameras (C, ...).
+
+    Returns:
+      (3,) mm world point. With a single valid camera, the point on its ray at 4 m depth.
+    """
+    samples = np.asarray(obs.samples, np.float64)
+    valid = np.asarray(obs.valid) > 0
+    a_sum = np.zeros((3, 3))
+    b_sum = np.zeros(3)
+    rays = []
+    for c in np.flatnonzero(valid):
+        uv = samples[c].mean(axis=0)
+        fc, cc = np.asarray(cameras.fc[c], float), np.asarray(cameras.cc[c], float)
+        R, T = np.asarray(cameras.R[c], float), np.asarray(cameras.T[c], float)
+        d_cam = np.array([(uv[0] - cc[0]) / fc[0], (uv[1] - cc[1]) / fc[1], 1.0])
+        d = R.T @ d_cam
+        d /= np.linalg.norm(d)
+        o = -R.T @ T
+        proj = np.eye(3) - np.outer(d, d)
+        a_sum += proj
+        b_sum += proj @ o
+        rays.append((o, d))
+    if not rays:
+        raise InputError("frame 0: no usable silhouette to initialise from")
+    if len(rays) == 1:
+        o, d = rays[0]
+        return o + 4000.0 * d
+    return np.linalg.solve(a_sum + 1e-9 * np.eye(3), b_sum)
+
+
+# ----------------------------------------------------------------------------- frame loop
+
+
+class TrackResult(NamedTuple):
+    """A tracked sequence (NumPy): pose (T, D), heading (T,), pelvis (T, 3), frames (T,),
+    observed (T,) bool (False = prediction only), seconds_per_frame (), seconds (T,)."""
+
+    pose: np.ndarray
+    heading: np.ndarray
+    pelvis: np.ndarray
+    frames: np.ndarray
+    observed: np.ndarray
+    seconds_per_frame: float
+    seconds: np.ndarray
+
+
+def run_tracker(
+    tracker,
+    observations: Iterable,
+    key: Array,
+    start: TrackEstimate | None = None,
+    progress: bool = False,
+) -> TrackResult:
+    """Track a sequence frame by frame (one jitted tracker call per frame).
+
+    Args:
+      tracker: an object with ``init`` and ``step`` (see the module docstring).
+      observations: per frame a ``FrameObservation`` or ``None`` (no usable silhouette).
+      key: PRNG key.
+      start: the frame-0 state for ``--init-from-groundtruth``; ``None``: from the silhouettes.
+      progress: show a tqdm bar on stderr.
+
+    Returns:
+      :class:`TrackResult`. ``seconds_per_frame`` is the median wall time of the frames after the
+      first two (which include compilation), or the mean if there are fewer than four.
+    """
+    obs_list = list(observations)
+    if not obs_list:
+        raise InputError("sequence: no frames")
+    if obs_list[0] is None and start is None:
+        raise InputError("frame 0: no usable silhouette to initialise from")
+    it = obs_list
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(obs_list, desc="track", leave=False)
+    estimates, seconds, observed = [], [], []
+    state = None
+    for t, obs in enumerate(it):
+        key, sub = jax.random.split(key)
+        tic = time.perf_counter()
+        if t == 0:
+            state, est = tracker.init(sub, obs, start)
+        else:
+            state, est = tracker.step(sub, state, obs)
+        est = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(est))
+        seconds.append(time.perf_counter() - tic)
+        estimates.append(est)
+        observed.append(obs is not None)
+    seconds = np.asarray(seconds)
+    spf = float(np.median(seconds[2:])) if len(seconds) >= 4 else float(np.mean(seconds))
+    return TrackResult(
+        pose=np.stack([e.pose for e in estimates]),
+        heading=np.asarray([float(e.heading) for e in estimates]),
+        pelvis=np.stack([e.pelvis for e in estimates]),
+        frames=np.arange(len(estimates)),
+        observed=np.asarray(observed),
+        seconds_per_frame=spf,
+        seconds=seconds,
+    )
+
+
+def wrap_angle(a: Array) -> Array:
+    """Wrap angles to [-pi, pi)."""
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def circular_mean(angles: Array, weights: Array) -> Array:
+    """Weighted circular mean of angles (N,) with normalised weights (N,) -> ()."""
+    return jnp.arctan2(jnp.sum(weights * jnp.sin(angles)), jnp.sum(weights * jnp.cos(angles)))
