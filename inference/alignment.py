@@ -149,3 +149,113 @@ def aligned_params(
         latent_variances=sig,
         noise_variances=np.asarray(noise_variances, np.float64),
     )
+
+
+def fit_post_coordination(
+    x,
+    *,
+    max_components: int = 20,
+    max_latent_dim: int = 5,
+    components: int | None = None,
+    latent_dim: int | None = None,
+    init: str = "lle",
+    seed: int = 0,
+    prior=None,
+    dtype=None,
+    max_iter: int = 500,
+    tol: float = 1e-6,
+    omega: float = 1.0,
+    max_failures: int = 20,
+    ard_threshold: float = 1.0,
+    n_neighbors: int = 12,
+    eigen_solver: str = "auto",
+    noise: str = "diagonal",
+    progress=None,
+    **_unused,
+):
+    """The post-coordination comparator (paper Sect. 5.3): VBMFA with Beal's births and deaths,
+    then the Teh-Roweis alignment.
+
+    S is chosen by :func:`gcmfa.inference.selection.select_structure` with the VBMFA backend; the
+    global d by the same ARD rule on the mass-weighted, per-component sorted column variances
+    $\\|E[\\Lambda_{s,:j}]\\|^2$ (local $z \\sim N(0, I)$) against the mean noise variance. Each
+    component contributes its d largest columns as local coordinates to the alignment.
+    ``init`` only names the k-means space of fixed-S starts (VBMFA has no global coordinates).
+
+    Returns:
+      :class:`gcmfa.inference.selection.FitOutput`; ``fitted.params`` has full (S, d, d) latent
+      covariances.
+    """
+    import time
+
+    import jax
+
+    from gcmfa.inference.initialise import kmeans_responsibilities
+    from gcmfa.inference.io import FittedModel
+    from gcmfa.inference.selection import (
+        FitOutput,
+        VBMFABackend,
+        active_dimensions,
+        describe_prior,
+        select_structure,
+        summary_of,
+    )
+    from gcmfa.models.types import GCMFAConfig
+
+    t0 = time.perf_counter()
+    x = np.asarray(x)
+    fixed = components is not None and latent_dim is not None
+    k_cap = int(components) if fixed else int(max_components)
+    d_cap = int(latent_dim) if fixed else int(max_latent_dim)
+    backend = VBMFABackend(x, GCMFAConfig(k_cap, d_cap, x.shape[1]), prior, dtype=dtype,
+                           max_iter=max_iter, tol=tol, noise=noise)
+    resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed)
+    result = select_structure(
+        backend, resp0, None, key=jax.random.PRNGKey(seed), omega=omega,
+        max_failures=max_failures, ard_threshold=ard_threshold, prune_dims=False,
+        select_components=not fixed, progress=progress,
+    )
+    st = result.fit.state
+    active = np.asarray(st.active)
+    if fixed:
+        d = d_cap
+    else:
+        d = int(np.sum(active_dimensions(result.dim_variance, result.noise_level, ard_threshold)))
+        d = max(d, 1)
+    resp = np.asarray(st.resp)[:, active]
+    resp = resp / resp.sum(axis=1, keepdims=True)
+    lam = np.asarray(st.load_mean[..., 1:])[active]  # (S, D, d_max)
+    order = np.argsort(-np.sum(lam**2, axis=1), axis=1)[:, :d]  # (S, d) largest columns
+    lam = np.take_along_axis(lam, order[:, None, :], axis=2)
+    z = np.asarray(st.z_mean)[:, active]  # (N, S, d_max)
+    z = np.take_along_axis(z, order[None], axis=2)
+    alignment = align(x, resp, z, d, n_neighbors=n_neighbors)
+    u = np.asarray(st.dirichlet)[active]
+    params = aligned_params(u / u.sum(), np.asarray(st.load_mean[..., 0])[active], lam,
+                            np.asarray(st.noise_var), alignment)
+    seconds = time.perf_counter() - t0
+    summary = summary_of(result, "post-coordination", seconds)
+    summary["latent_dim"] = d
+    meta = {
+        "method": "post-coordination",
+        "elbo": float(result.elbo),
+        "elbo_kind": "VBMFA bound (Beal 2003), not comparable with the VBGCMFA bound",
+        "seed": int(seed),
+        "noise": noise,
+        "capacity": {"max_components": k_cap, "max_latent_dim": d_cap},
+        "prior": describe_prior(backend.prior),
+        "alignment": {"n_neighbors": n_neighbors, "eigenvalues": alignment.eigenvalues.tolist()},
+        "ard_rule": {
+            "rule": "keep d = #{j: sum_s (N_s/N) sorted_j ||E[Lambda_s[:, j]]||^2 "
+                    "> threshold * mean_i Psi_ii}",
+            "threshold": ard_threshold,
+            "dim_variance": result.dim_variance.tolist(),
+            "noise_level": result.noise_level,
+        },
+        "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
+    }
+    fitted = FittedModel(params=params, posterior=None, meta=meta,
+                         history=[r.to_json() for r in result.history])
+    out = FitOutput(fitted, summary, result)
+    out.selection.extra["alignment"] = alignment
+    return out

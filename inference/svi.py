@@ -109,6 +109,49 @@ def _check_guide(guide: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+def _joint_gamma(key: Array | None, shapes: list[Array]) -> list[Array]:
+    """Unit-rate Gamma draws for several shape arrays with one (reparameterised) sampler call."""
+    if key is None:  # unseeded (e.g. shape inference): any positive value will do
+        return [jnp.ones_like(a) for a in shapes]
+    flat = jnp.concatenate([jnp.reshape(a, (-1,)) for a in shapes])
+    g = jax.random.gamma(key, flat, dtype=flat.dtype)
+    out, start = [], 0
+    for a in shapes:
+        out.append(jnp.reshape(g[start : start + a.size], a.shape))
+        start += a.size
+    return out
+
+
+class _PresampledGamma(dist.Gamma):
+    """``Gamma(concentration, rate)`` whose ``sample`` returns a value drawn beforehand.
+
+    Used to draw all the guide's Gamma-family sites in one sampler call; ``value`` must be a
+    reparameterised draw from this Gamma. Being a ``Gamma``, it keeps Gamma's log density and KLs.
+    """
+
+    pytree_data_fields = ("value",)
+
+    def __init__(self, concentration, rate, value, *, validate_args=None):
+        self.value = value
+        super().__init__(concentration, rate, validate_args=validate_args)
+
+    def sample(self, key, sample_shape=()):
+        return jnp.broadcast_to(self.value, sample_shape + self.batch_shape + self.event_shape)
+
+
+class _PresampledDirichlet(dist.Dirichlet):
+    """``Dirichlet(concentration)`` whose ``sample`` returns a value drawn beforehand."""
+
+    pytree_data_fields = ("value",)
+
+    def __init__(self, concentration, value, *, validate_args=None):
+        self.value = value
+        super().__init__(concentration, validate_args=validate_args)
+
+    def sample(self, key, sample_shape=()):
+        return jnp.broadcast_to(self.value, sample_shape + self.batch_shape + self.event_shape)
+
+
 def meanfield_guide(
     data: Array | None,
     config: GCMFAConfig,
@@ -141,12 +184,31 @@ def meanfield_guide(
         # replay copies the guide's infer dict onto the model site, so the flag lives here
         return {"kl": "analytic"} if name in kl_sites else {}
 
+    # All Gamma-family parameters first, so that one jax.random.gamma call draws every Gamma and the
+    # Dirichlet (normalised Gammas): one implicit-reparameterisation sampler to compile, not five.
     conc = numpyro.param("q_weights_concentration", ones(S), constraint=pos)
-    numpyro.sample("weights", dist.Dirichlet(conc), infer=infer("weights"))
+    a = numpyro.param("q_ard_shape", ones(S, d), constraint=pos)
+    b = numpyro.param("q_ard_rate", ones(S, d), constraint=pos)
+    la = numpyro.param("q_latent_precision_shape", ones(S, d), constraint=pos)
+    lb = numpyro.param("q_latent_precision_rate", ones(S, d), constraint=pos)
+    shapes = [conc, a, la]
+    if prior.noise_precision is not None:
+        na = numpyro.param("q_noise_shape", ones(D), constraint=pos)
+        nb = numpyro.param("q_noise_rate", ones(D), constraint=pos)
+        shapes.append(na)
+    draws = _joint_gamma(numpyro.prng_key(), shapes)
+
+    numpyro.sample(
+        "weights",
+        _PresampledDirichlet(conc, draws[0] / draws[0].sum(-1, keepdims=True)),
+        infer=infer("weights"),
+    )
     with numpyro.plate("components", S, dim=-1):
-        a = numpyro.param("q_ard_shape", ones(S, d), constraint=pos)
-        b = numpyro.param("q_ard_rate", ones(S, d), constraint=pos)
-        numpyro.sample("ard_precision", dist.Gamma(a, b).to_event(1), infer=infer("ard_precision"))
+        numpyro.sample(
+            "ard_precision",
+            _PresampledGamma(a, b, draws[1] / b).to_event(1),
+            infer=infer("ard_precision"),
+        )
 
         rows_loc = numpyro.param("q_rows_loc", jnp.zeros((S, D, d + 1), dtype))
         rows_tril = numpyro.param("q_rows_scale_tril", eye(d + 1, S, D), constraint=chol)
@@ -165,16 +227,16 @@ def meanfield_guide(
         c_tril = numpyro.param("q_centres_scale_tril", eye(d, S), constraint=chol)
         numpyro.sample("centres", dist.MultivariateNormal(c_loc, scale_tril=c_tril))
 
-        la = numpyro.param("q_latent_precision_shape", ones(S, d), constraint=pos)
-        lb = numpyro.param("q_latent_precision_rate", ones(S, d), constraint=pos)
         numpyro.sample(
-            "latent_precision", dist.Gamma(la, lb).to_event(1), infer=infer("latent_precision")
+            "latent_precision",
+            _PresampledGamma(la, lb, draws[2] / lb).to_event(1),
+            infer=infer("latent_precision"),
         )
     if prior.noise_precision is not None:
-        na = numpyro.param("q_noise_shape", ones(D), constraint=pos)
-        nb = numpyro.param("q_noise_rate", ones(D), constraint=pos)
         numpyro.sample(
-            "noise_precision", dist.Gamma(na, nb).to_event(1), infer=infer("noise_precision")
+            "noise_precision",
+            _PresampledGamma(na, nb, draws[3] / nb).to_event(1),
+            infer=infer("noise_precision"),
         )
 
     with numpyro.plate("data", N, dim=-1):
@@ -210,6 +272,11 @@ def analytic_kl_sites(prior: GCMFAPrior, config: GCMFAConfig) -> tuple[str, ...]
     }
     if prior.noise_precision is not None:
         pairs["noise_precision"] = (gamma(D), prior.noise_precision.distribution((D,)))
+    if S == 1:
+        # NumPyro's funsor bookkeeping drops a size-1 plate from a KL term's dims
+        # ("Invalid shape: expected (), actual (1,)"): use the Monte Carlo term there.
+        pairs.pop("ard_precision")
+        pairs.pop("latent_precision")
     return tuple(name for name in _ANALYTIC_KL_SITES if name in pairs and _has_kl(*pairs[name]))
 
 
@@ -312,6 +379,33 @@ def elbo_loss(num_particles: int = 1) -> TraceEnum_ELBO:
     return TraceEnum_ELBO(num_particles=num_particles, max_plate_nesting=1)
 
 
+def _prior_key(prior: GCMFAPrior):
+    """Hashable description of the prior's *structure* (families and shapes, not values)."""
+    leaves, treedef = jax.tree.flatten(prior)
+    return treedef, tuple((jnp.shape(v), jnp.result_type(v)) for v in leaves)
+
+
+_ELBO_CACHE: dict = {}
+
+
+def _elbo_fn(config: GCMFAConfig, prior: GCMFAPrior, guide: str, num_particles: int):
+    """A jitted ``(key, params, data, prior) -> ELBO estimate``, cached per structure."""
+    cache_key = (config, _prior_key(prior), guide, num_particles)
+    if cache_key not in _ELBO_CACHE:
+        model = svi_model(prior, config, guide)
+        g = make_guide(guide)
+        loss = elbo_loss(num_particles)
+
+        @jax.jit
+        def fn(key, params, data, prior):
+            if guide == "autonormal":
+                _prime_autoguide(g, data, config, prior)
+            return -loss.loss(key, params, model, g, data, config, prior)
+
+        _ELBO_CACHE[cache_key] = fn
+    return _ELBO_CACHE[cache_key]
+
+
 def mc_elbo(
     key: Array,
     params: dict[str, Array],
@@ -325,36 +419,52 @@ def mc_elbo(
 ) -> tuple[float, float, np.ndarray]:
     """Monte Carlo ELBO of ``guide`` at ``params`` with its standard error.
 
-    Each of ``num_keys`` independent keys gives a ``num_particles``-particle estimate; the SE is
-    the standard deviation of those estimates over sqrt(num_keys).
+    Each of ``num_keys`` independent keys (``jax.random.split(key, num_keys)``) gives a
+    ``num_particles``-particle estimate; the SE is their standard deviation over
+    sqrt(num_keys). The same ``key`` gives the same particles for any ``params`` of the same
+    shapes (common random numbers), so differences between two parameter sets are much less
+    noisy than either estimate.
 
     Returns:
       (mean, standard error, the per-key estimates (num_keys,)).
     """
-    model = svi_model(prior, config, guide)
-    g = make_guide(guide)
-    loss = elbo_loss(num_particles)
-    if guide == "autonormal":
-        _prime_autoguide(g, data, config, prior)
-
-    @jax.jit
-    def one(k):
-        return -loss.loss(k, params, model, g, data, config, prior)
-
-    values = np.asarray([float(one(k)) for k in jax.random.split(key, num_keys)])
+    fn = _elbo_fn(config, prior, _check_guide(guide), num_particles)
+    data = jnp.asarray(data)
+    values = np.asarray(
+        [float(fn(k, params, data, prior)) for k in jax.random.split(key, num_keys)]
+    )
     se = float(values.std(ddof=1) / np.sqrt(num_keys)) if num_keys > 1 else float("nan")
     return float(values.mean()), se, values
 
 
 def _prime_autoguide(guide, data, config, prior) -> None:
     """Let an AutoNormal build its prototype trace (it does so on its first call)."""
-    with handlers.seed(rng_seed=0):
-        guide(data, config, prior)
+    if getattr(guide, "prototype_trace", None) is None:
+        with handlers.block(), handlers.seed(rng_seed=0):
+            guide(data, config, prior)
 
 
 # --------------------------------------------------------------------------------------------
 # the driver
 # --------------------------------------------------------------------------------------------
+
+_RUNNER_CACHE: dict = {}
+
+
+def _runner(svi: SVI, config: GCMFAConfig, cache_key, length: int, state, data, prior):
+    """A compiled ``(state, data, prior) -> (state, elbos (length,))`` of ``length`` SVI steps."""
+    key = cache_key + (length,)
+    if key not in _RUNNER_CACHE:
+
+        def run(st, data, prior):
+            def body(st, _):
+                st, loss = svi.update(st, data, config, prior)
+                return st, -loss
+
+            return jax.lax.scan(body, st, None, length=length)
+
+        _RUNNER_CACHE[key] = jax.jit(run).lower(state, data, prior).compile()
+    return _RUNNER_CACHE[key]
 
 
 def fit_svi(
@@ -376,24 +486,26 @@ def fit_svi(
     Args:
       key: PRNG key.
       data: (N, D) observations; their dtype is the working dtype.
-      config: S, d, D (fixed structure: SVI does no model selection).
+      config: S, d, D (fixed structure: SVI does no model selection). For a CAVI ``init`` use
+        :func:`compact_config` of it.
       prior: the prior objects; any prior with a ``distribution`` method, conjugate or not.
       guide: ``"meanfield"`` (CAVI's family, bound F) or ``"autonormal"`` (collapsed bound).
       num_steps: number of Adam steps.
       lr: Adam step size.
       init: starting point. ``None``: :func:`init_guide_params` (meanfield) or the prior median
-        (autonormal). A CAVI posterior (anything :func:`guide_params_from_cavi` accepts): its
-        parameters (meanfield) or its means (autonormal). A ``dict``: a ``param_map`` for the
-        guide (constrained space).
+        (autonormal). A CAVI state (anything :func:`guide_params_from_cavi` accepts): its
+        parameters (meanfield) or its posterior means (autonormal). A ``dict``: a ``param_map``
+        for the guide (constrained space).
       num_particles: particles per gradient step.
       chunk_size: steps per jitted ``lax.scan`` chunk; wall-clock times are taken between chunks.
       progress: show a tqdm bar on stderr.
 
     Returns:
       ``(params, elbo_trace, times)``: the constrained ``param_map``; the per-step ELBO estimates
-      (num_steps,) (``-loss``, noisy with ``num_particles`` particles); and the wall-clock seconds
-      (num_steps,) at the end of each step, measured at chunk ends and interpolated linearly
-      inside a chunk, excluding compilation (which is done before the clock starts).
+      (num_steps,) (``-loss`` with ``num_particles`` particles, so noisy: use :func:`mc_elbo` for
+      a precise value); and the wall-clock seconds (num_steps,) at the end of each step, measured
+      at chunk ends and interpolated linearly inside a chunk. Compilation is done before the clock
+      starts and is not included (compiled runners are cached per structure).
     """
     _check_guide(guide)
     data = jnp.asarray(data)
@@ -403,7 +515,7 @@ def fit_svi(
         init_params = init
     elif init is not None:
         if guide == "meanfield":
-            init_params = guide_params_from_cavi(init, data=data, prior=prior)
+            init_params = guide_params_from_cavi(init)
         else:
             init_values = autonormal_init_values(init)
     k_init, k_run = jax.random.split(key)
@@ -414,22 +526,22 @@ def fit_svi(
     g = make_guide(guide, init_values)
     svi = SVI(model, g, numpyro.optim.Adam(lr), elbo_loss(num_particles))
     state = svi.init(k_run, data, config, prior, init_params=init_params)
-
-    def body(st, _):
-        st, loss = svi.update(st, data, config, prior)
-        return st, -loss
-
+    # the compiled runner depends on the structure and, for autonormal, on nothing else either
+    # (the initial values enter through the state), so it is cached
+    cache_key = (
+        guide,
+        float(lr),
+        num_particles,
+        config,
+        data.shape,
+        str(data.dtype),
+        _prior_key(prior),
+        id(svi) if guide == "autonormal" else None,
+    )
     chunk_size = max(1, min(chunk_size, num_steps))
     num_full, tail = divmod(num_steps, chunk_size)
-
-    def runner(length):
-        # compiled before the clock starts
-        return (
-            jax.jit(lambda st: jax.lax.scan(body, st, None, length=length)).lower(state).compile()
-        )
-
-    run_chunk = runner(chunk_size)
-    run_tail = runner(tail) if tail else None
+    run_chunk = _runner(svi, config, cache_key, chunk_size, state, data, prior)
+    run_tail = _runner(svi, config, cache_key, tail, state, data, prior) if tail else None
 
     bar = None
     if progress:
@@ -438,20 +550,13 @@ def fit_svi(
         bar = tqdm(total=num_steps, desc=f"svi[{guide}]", leave=False)
     elbos, ends = [], []
     t0 = time.perf_counter()
-    for _ in range(num_full):
-        state, e = run_chunk(state)
+    for runner, n in [(run_chunk, chunk_size)] * num_full + ([(run_tail, tail)] if tail else []):
+        state, e = runner(state, data, prior)
         e.block_until_ready()
         elbos.append(np.asarray(e))
-        ends.append((time.perf_counter() - t0, chunk_size))
+        ends.append((time.perf_counter() - t0, n))
         if bar is not None:
-            bar.update(chunk_size)
-    if tail:
-        state, e = run_tail(state)
-        e.block_until_ready()
-        elbos.append(np.asarray(e))
-        ends.append((time.perf_counter() - t0, tail))
-        if bar is not None:
-            bar.update(tail)
+            bar.update(n)
     if bar is not None:
         bar.close()
     times, prev = [], 0.0
@@ -622,6 +727,118 @@ def autonormal_init_values(state) -> dict[str, Array]:
     return {k: jnp.asarray(v, dtype) for k, v in values.items()}
 
 
-def autonormal_params_from_cavi(state, *, data=None, prior=None) -> dict[str, Array]:
-    """Not a real conversion (an AutoNormal is a different family); see autonormal_init_values."""
-    raise NotImplementedError("use fit_svi(..., guide='autonormal', init=state)")
+# --------------------------------------------------------------------------------------------
+# `gcmfa fit --method svi`
+# --------------------------------------------------------------------------------------------
+
+
+def cavi_start(x, config: GCMFAConfig, prior: GCMFAPrior, *, init: str = "pca", seed: int = 0):
+    """CAVI's starting state for a fixed structure (the same start for both methods).
+
+    :func:`gcmfa.inference.initialise.initialise` (LLE or PCA coordinates, k-means
+    responsibilities) followed by :func:`gcmfa.inference.cavi.init_state` (two M-steps). Pass it as
+    ``init`` to :func:`fit_svi` or to :func:`gcmfa.inference.cavi.fit_cavi`.
+    """
+    from gcmfa.inference.cavi import init_state
+    from gcmfa.inference.initialise import initialise
+
+    x = jnp.asarray(x)
+    start = initialise(
+        np.asarray(x),
+        capacity=config.num_components,
+        latent_dim=config.latent_dim,
+        num_components=config.num_components,
+        method=init,
+        seed=seed,
+    )
+    return init_state(x, config, prior, start.resp, start.latent_mean, dtype=x.dtype)
+
+
+def fit_svi_method(x, options: dict):
+    """The ``svi`` method of ``gcmfa fit``: meanfield SVI on a fixed structure.
+
+    ``options`` as in :func:`gcmfa.commands.fit.register_method`, plus optional ``guide``,
+    ``num_steps`` (default 2000), ``lr`` (default 0.01). SVI does no model selection, so
+    ``components`` and ``latent_dim`` must be given. The summary's ``elbo`` is the mean of the
+    single-particle ELBO estimates over the last 10 % of the steps (``elbo_se`` their SE).
+    """
+    from gcmfa.errors import InputError
+    from gcmfa.inference.io import FittedModel
+    from gcmfa.inference.selection import FitOutput, describe_prior
+    from gcmfa.models.priors import default_prior
+
+    if options.get("components") is None or options.get("latent_dim") is None:
+        raise InputError(
+            "--method svi: SVI does no model selection; give --components and --latent-dim"
+        )
+    guide = options.get("guide", "meanfield")
+    if guide != "meanfield":
+        raise InputError("--method svi: only the meanfield guide can be saved as a model")
+    dtype = options.get("dtype") or jnp.float32
+    x = jnp.asarray(np.asarray(x), dtype)
+    config = GCMFAConfig(int(options["components"]), int(options["latent_dim"]), x.shape[1])
+    prior = options.get("prior") or default_prior(x, config.latent_dim, dtype=dtype)
+    seed = int(options.get("seed", 0))
+    num_steps = int(options.get("num_steps", 2000))
+    lr = float(options.get("lr", 0.01))
+    t0 = time.perf_counter()
+    start = cavi_start(x, config, prior, init=options.get("init", "pca"), seed=seed)
+    params, trace, times = fit_svi(
+        jax.random.PRNGKey(seed),
+        x,
+        config,
+        prior,
+        guide,
+        num_steps,
+        lr,
+        init=start,
+        progress=bool(options.get("progress")),
+    )
+    seconds = time.perf_counter() - t0
+    tail = trace[-max(1, num_steps // 10) :]
+    post = svi_params_to_posterior(params)
+    point = posterior_means(post)
+    point = type(point)(*(np.asarray(a) for a in point))
+    summary = {
+        "method": "svi",
+        "guide": guide,
+        "num_components": config.num_components,
+        "latent_dim": config.latent_dim,
+        "elbo": float(np.mean(tail)),
+        "elbo_se": float(np.std(tail) / np.sqrt(tail.size)),
+        "elbo_trace": [float(v) for v in trace[:: max(1, num_steps // 200)]],
+        "iterations": num_steps,
+        "seconds": seconds,
+        "svi_seconds": float(times[-1]),
+        "splits_tried": 0,
+        "splits_accepted": 0,
+    }
+    meta = {
+        "method": "svi",
+        "guide": guide,
+        "elbo": summary["elbo"],
+        "num_steps": num_steps,
+        "lr": lr,
+        "seed": seed,
+        "prior": describe_prior(prior),
+        "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
+    }
+    history = [
+        {
+            "step": 0,
+            "proposal": "fixed",
+            "elbo_after": summary["elbo"],
+            "accepted": True,
+            "num_components": config.num_components,
+            "latent_dim": config.latent_dim,
+            "iterations": num_steps,
+            "seconds": seconds,
+        }
+    ]
+    fitted = FittedModel(params=point, posterior=post, meta=meta, history=history)
+    return FitOutput(fitted, summary, None)
+
+
+def register_fit_method(register) -> None:
+    """Hook called by ``gcmfa fit``: registers ``--method svi``."""
+    register("svi", fit_svi_method)

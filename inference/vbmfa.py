@@ -11,7 +11,8 @@ $\\mu_s \\sim N(\\mu^*, \\mathrm{diag}(\\beta^*_\\mu)^{-1})$.
 Variational family (Beal's): $q(\\pi) \\prod_s q(\\rho_s) \\prod_{s,i} q([\\mu_{si}, \\Lambda_{s,i\\cdot}])
 \\prod_n q(s_n) q(z_n \\mid s_n)$: the mean and the loading row are jointly Gaussian per output row
 (the augmented loading $\\tilde\\Lambda_s = [\\mu_s, \\Lambda_s]$, latent $\\tilde z = [1; z]$).
-$\\Psi$ is a point estimate (ML-II) shared by all components, as in Beal's ``inferpsii`` (floored).
+$\\Psi$ is a point estimate (ML-II) shared by all components, as in Beal's ``inferpsii`` (floored);
+``VBMFAConfig.isotropic_noise`` ties it to $\\sigma^2 I$.
 Every update is a closed-form coordinate maximum, so the bound F never decreases within a structure.
 
 A fixed capacity K of components with an ``active`` mask keeps the shapes fixed, so births and deaths
@@ -47,6 +48,7 @@ class VBMFAConfig:
     latent_dim: int
     obs_dim: int
     noise_floor: float = 1e-5
+    isotropic_noise: bool = False
 
 
 class VBMFAState(NamedTuple):
@@ -247,6 +249,8 @@ def update_noise(state: VBMFAState, x, prior: GCMFAPrior, config: VBMFAConfig) -
         + jnp.einsum("kide,ked->i", e_ll, s2)
     ) / x.shape[0]
     floor = config.noise_floor * jnp.var(x, axis=0)
+    if config.isotropic_noise:  # Psi = sigma^2 I: the ML-II estimate is the mean residual variance
+        return state._replace(noise_var=jnp.maximum(jnp.full_like(resid, jnp.mean(resid)), floor))
     return state._replace(noise_var=jnp.maximum(resid, floor))
 
 

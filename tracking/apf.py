@@ -65,6 +65,8 @@ class APFConfig:
       init_pelvis_std: spread (mm) of the initial pelvis particles around the silhouette centre.
       init_heading_std: first init layer's heading noise (rad).
       resampler: ``systematic``, ``stratified`` or ``multinomial``.
+      fixed_beta: use this exponent in every (non-initial) layer instead of the survival-rate
+        rule (``1/T``: a plain bootstrap filter with the likelihood ``p(z|X)^{1/T}``).
       dtype: float dtype of the particles.
     """
 
@@ -80,6 +82,7 @@ class APFConfig:
     init_pelvis_std: float = 150.0
     init_heading_std: float = 0.6
     resampler: str = "systematic"
+    fixed_beta: float | None = None
     dtype: str = "float32"
 
 
@@ -147,7 +150,10 @@ class AnnealedParticleFilter:
         self._init_anneal = jax.jit(self._init_impl)
 
     # -- one annealing run over layers -------------------------------------------------------
-    def _anneal(self, key, particles: Particles, obs, scales, pose_std, pelvis_std, heading_std):
+    def _anneal(
+        self, key, particles: Particles, obs, scales, pose_std, pelvis_std, heading_std,
+        adaptive=False,
+    ):
         cfg = self.config
         n = cfg.num_particles
 
@@ -163,7 +169,10 @@ class AnnealedParticleFilter:
             p = Particles(pose, heading, pelvis)
             ll = self._log_lik(pose, heading, pelvis, obs).astype(self._dtype)
             ll = jnp.where(jnp.isfinite(ll), ll, -jnp.inf)
-            beta = annealing_exponent(ll, cfg.survival_rate)
+            if cfg.fixed_beta is None or adaptive:
+                beta = annealing_exponent(ll, cfg.survival_rate)
+            else:
+                beta = jnp.asarray(cfg.fixed_beta, self._dtype)
             log_w = normalize_log_weights(beta * ll).log_weights
             est = _weighted_estimate(p, log_w)
             ess = jnp.exp(-jax.scipy.special.logsumexp(2.0 * log_w))
@@ -216,6 +225,7 @@ class AnnealedParticleFilter:
             cfg.init_noise_scale * self._pose_std,
             jnp.full((3,), cfg.init_pelvis_std / 3.0, self._dtype),
             heading_std,
+            adaptive=True,
         )
         root = jnp.concatenate([est.pelvis, est.heading[None]])
         return APFState(p, root, root), est, info

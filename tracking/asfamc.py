@@ -243,9 +243,7 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
     lines = text.replace("\r", "").split("\n")
     # header: comments and ':' keywords until the first frame number
     start = 0
-    while start < len(lines) and (
-        not lines[start].strip() or lines[start].startswith(("#", ":"))
-    ):
+    while start < len(lines) and (not lines[start].strip() or lines[start].startswith(("#", ":"))):
         start += 1
     body = [ln for ln in lines[start:] if ln.strip()]
     if not body:
@@ -255,9 +253,7 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
         raise InputError(f"{where}: expected a frame number, got {body[0][:40]!r}")
     per = frame_idx[1] - frame_idx[0] if len(frame_idx) > 1 else len(body)
     num_frames = len(frame_idx)
-    if len(body) != num_frames * per or any(
-        frame_idx[k] != k * per for k in range(num_frames)
-    ):
+    if len(body) != num_frames * per or any(frame_idx[k] != k * per for k in range(num_frames)):
         # irregular: locate the first bad frame
         for k in range(num_frames):
             end = frame_idx[k + 1] if k + 1 < num_frames else len(body)

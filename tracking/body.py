@@ -196,7 +196,9 @@ def sample_surface_points(parts: BodyParts, num_along: int = 5, num_around: int 
     axis = parts.end - parts.start
     length = jnp.linalg.norm(axis, axis=-1, keepdims=True)
     u = axis / jnp.maximum(length, 1e-9)
-    helper = jnp.where(jnp.abs(u[..., 2:3]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0, 0]))
+    helper = jnp.where(
+        jnp.abs(u[..., 2:3]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0, 0])
+    )
     e1 = jnp.cross(u, helper)
     e1 = e1 / jnp.linalg.norm(e1, axis=-1, keepdims=True)
     e2 = jnp.cross(u, e1)
@@ -204,7 +206,8 @@ def sample_surface_points(parts: BodyParts, num_along: int = 5, num_around: int 
     centres = parts.start[..., None, :] + t[:, None] * axis[..., None, :]  # (..., P, A, 3)
     radii = parts.radius_start[:, None] + t * (parts.radius_end - parts.radius_start)[:, None]
     ring = (
-        jnp.cos(ang)[:, None] * e1[..., None, None, :] + jnp.sin(ang)[:, None] * e2[..., None, None, :]
+        jnp.cos(ang)[:, None] * e1[..., None, None, :]
+        + jnp.sin(ang)[:, None] * e2[..., None, None, :]
     )  # (..., P, 1, K, 3)
     pts = centres[..., None, :] + radii[..., None, None] * ring
     return pts.reshape(*pts.shape[:-4], -1, 3)

@@ -84,7 +84,9 @@ def stack_cameras(cameras) -> Camera:
     cameras = list(cameras)
     if not cameras:
         raise InputError("cameras: need at least one camera")
-    return Camera(*[np.stack([np.asarray(c[i]) for c in cameras]) for i in range(len(Camera._fields))])
+    return Camera(
+        *[np.stack([np.asarray(c[i]) for c in cameras]) for i in range(len(Camera._fields))]
+    )
 
 
 def unstack_cameras(cameras: Camera) -> list[Camera]:

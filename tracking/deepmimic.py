@@ -175,8 +175,8 @@ def deepmimic_forward_kinematics(
     pos, rot = {}, {}
     for name, parent, kind in JOINTS:
         v = motion.rotations[name]
-        local = quaternion_to_matrix(v) if kind == "q" else _axis_angle_matrix(
-            skeleton.axes[name], v
+        local = (
+            quaternion_to_matrix(v) if kind == "q" else _axis_angle_matrix(skeleton.axes[name], v)
         )
         if parent is None:
             pos[name] = motion.root_pos.copy()

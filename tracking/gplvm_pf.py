@@ -7,10 +7,11 @@ separately by simple linear dynamics"), x diffuses with Gaussian noise whose sta
 the rms one-frame latent step of the training clips (consecutive training poses are ``stride``
 frames apart, so the step is divided by ``stride``) times ``noise_scale``, the pose is decoded by
 the GP mean (:func:`gcmfa.tracking.gplvm.decode`) and scored by the shared likelihood, and the
-particles are resampled. The weights are ``p(z|X)^beta`` with beta chosen by the survival-rate
-rule (alpha = 0.5, one layer): the likelihood is a chamfer cost of unknown scale, and the rule sets
-the temperature without tuning it by hand (the APF uses the same rule in each of its layers).
-The estimate is the weighted mean particle, decoded.
+particles are resampled. The weights are the likelihood ``p(z|X) = exp(log_lik / T)`` with the same
+temperature T as the MHT's Eq. 12 weights (a plain bootstrap filter, as Tian et al.'s); a
+survival-rate rule here (one annealing layer) would flatten a sharp likelihood and let the cloud
+drift (measured on the toy problem of the tests). The estimate is the weighted mean particle,
+decoded. Frame 0 (from the silhouettes) anneals with the survival-rate rule like the APF.
 
 It is implemented as the annealed particle filter of :mod:`gcmfa.tracking.apf` run in the latent
 space with one layer per frame (frame 0 uses the same ``init_layers`` search as the APF, from
@@ -37,7 +38,8 @@ class GPLVMPFConfig:
     Attributes:
       num_particles: N.
       noise_scale: latent diffusion in units of the rms one-frame latent step of training clips.
-      survival_rate: alpha of the weight exponent.
+      survival_rate: alpha of the frame-0 annealing.
+      temperature: T of the weights ``exp(log_lik / T)``.
       init_layers: annealing layers at frame 0 (from the silhouettes).
       dtype: float dtype.
     """
@@ -45,6 +47,7 @@ class GPLVMPFConfig:
     num_particles: int = 500
     noise_scale: float = 2.0
     survival_rate: float = 0.5
+    temperature: float = 1.0
     init_layers: int = 10
     dtype: str = "float32"
 
@@ -99,6 +102,7 @@ class GPLVMParticleFilter:
             noise_scale=config.noise_scale,
             init_layers=config.init_layers,
             init_noise_scale=3.0 * config.noise_scale,
+            fixed_beta=1.0 / config.temperature,
             dtype=config.dtype,
         )
         self._filter = AnnealedParticleFilter(latent_log_lik, latent_prior, cameras, apf_cfg)

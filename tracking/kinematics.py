@@ -90,14 +90,42 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     tr = m00 + m11 + m22
     cand = np.stack(
         [
-            np.stack([1 + tr, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                      R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22,
-                      R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0],
-                      1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
-            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0],
-                      R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
+            np.stack(
+                [
+                    1 + tr,
+                    R[..., 2, 1] - R[..., 1, 2],
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 1, 0] - R[..., 0, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 2, 1] - R[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    R[..., 0, 1] + R[..., 1, 0],
+                    R[..., 0, 2] + R[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 0, 1] + R[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    R[..., 1, 2] + R[..., 2, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 1, 0] - R[..., 0, 1],
+                    R[..., 0, 2] + R[..., 2, 0],
+                    R[..., 1, 2] + R[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
         ],
         -2,
     )  # (..., 4, 4): row k is 4 q_k q
@@ -142,7 +170,9 @@ def exp_map_continuity(r: np.ndarray, axis: int = 0) -> np.ndarray:
     continuous by making its quaternions sign-continuous (``q_t . q_{t-1} >= 0``, a cumulative
     product of signs) with the first frame at ``|r| <= pi``; the exp-map of a quaternion with
     w < 0 is the flipped vector (``|r| > pi``). So values stay at ``|r| <= pi`` unless the motion
-    itself turns past pi, and never jump there.
+    itself turns past pi, and never jump there. Rotations are represented up to an angle of
+    2 pi (a turn past a full circle cannot be told apart from the log map; local joint rotations
+    never come near it, and the heading is kept apart and unwrapped).
 
     Args:
       r: (T, ..., 3) exp-maps, frames along ``axis``.
@@ -187,7 +217,9 @@ def rotation_z_np(angle: np.ndarray) -> np.ndarray:
     angle = np.asarray(angle, dtype=np.float64)
     c, s = np.cos(angle), np.sin(angle)
     o, z = np.ones_like(c), np.zeros_like(c)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    return np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
 
 
 def swing_twist_z(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

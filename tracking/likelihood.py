@@ -92,9 +92,10 @@ def model_points(a, b, rho_a, rho_b, config: ChamferConfig = DEFAULT_CONFIG):
     s = jnp.asarray(config.across, a.dtype)
     rho_t = rho_a[:, None] + t[None, :] * (rho_b - rho_a)[:, None]  # (P, A)
     centre = a[:, None, :] + t[None, :, None] * d[:, None, :]  # (P, A, 2)
-    grid = centre[:, :, None, :] + (s[None, None, :, None] * rho_t[:, :, None, None]) * n[
-        :, None, None, :
-    ]  # (P, A, K, 2)
+    grid = (
+        centre[:, :, None, :]
+        + (s[None, None, :, None] * rho_t[:, :, None, None]) * n[:, None, None, :]
+    )  # (P, A, K, 2)
     grid = grid.reshape(a.shape[0], -1, 2)
     caps = jnp.stack(
         [a - config.cap * rho_a[:, None] * u, b + config.cap * rho_b[:, None] * u], axis=1
@@ -133,14 +134,24 @@ def _robust(d, tau):
 
 
 def capsule_distance(q, a, b, rho_a, rho_b):
-    """Distance of points q (S, 2) to the nearest 2-D tapered capsule (P) -> (S,), 0 inside."""
-    d = b - a  # (P, 2)
-    w = q[:, None, :] - a[None, :, :]  # (S, P, 2)
+    """Distance of points q (S, 2) to the nearest 2-D tapered capsule (P) -> (S,), 0 inside.
+
+    Point-to-segment distance minus the radius interpolated at the closest point, clipped at 0.
+    Written with (P, 2) x (2, S) products and (P, S) element-wise terms, S innermost (about 2x
+    faster on CPU than broadcasting (S, P, 2) differences), in coordinates centred on the
+    samples' mean so that float32 keeps sub-pixel precision.
+    """
+    centre = jnp.mean(q, axis=0)
+    q = q - centre
+    a = a - centre
+    d = b - centre - a  # (P, 2)
     len2 = jnp.sum(d * d, axis=-1) + _EPS  # (P,)
-    t = jnp.clip(jnp.sum(w * d[None], axis=-1) / len2, 0.0, 1.0)  # (S, P)
-    r = w - t[..., None] * d[None]
-    dist = jnp.sqrt(jnp.sum(r * r, axis=-1) + _EPS) - (rho_a + t * (rho_b - rho_a))
-    return jnp.maximum(jnp.min(dist, axis=-1), 0.0)
+    e = d @ q.T - jnp.sum(a * d, axis=-1)[:, None]  # (P, S): (q - a) . d
+    w2 = jnp.sum(q * q, axis=-1)[None, :] - 2.0 * (a @ q.T) + jnp.sum(a * a, axis=-1)[:, None]
+    t = jnp.clip(e / len2[:, None], 0.0, 1.0)
+    r2 = jnp.maximum(w2 - 2.0 * t * e + t * t * len2[:, None], 0.0)  # |q - a - t d|^2
+    dist = jnp.sqrt(r2 + _EPS) - (rho_a[:, None] + t * (rho_b - rho_a)[:, None])
+    return jnp.maximum(jnp.min(dist, axis=0), 0.0)
 
 
 def camera_cost(parts: BodyParts, camera: Camera, distance, samples, config=DEFAULT_CONFIG):

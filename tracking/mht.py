@@ -344,7 +344,7 @@ class MultipleHypothesisTracker:
             j = jnp.argmin(jnp.where(close, dist, jnp.inf))
             alive = jnp.isfinite(logw[ci])
             keep = keep.at[ci].set(alive & ~has)
-            owner = owner.at[ci].set(jnp.where(has, j, ci))
+            owner = owner.at[ci].set(jnp.where(has, j, ci).astype(owner.dtype))
             return keep, owner
 
         keep, owner = jax.lax.fori_loop(

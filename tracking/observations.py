@@ -160,6 +160,8 @@ def preprocess_masks(
 def read_mask(path: str | os.PathLike, width: int | None = None, height: int | None = None):
     """Read one silhouette PNG as an (H, W) uint8 mask; ``None`` if the file does not exist.
 
+    Foreground is a value above 127 (or 1 in a 0/1 mask); colour images are read as grey.
+
     Raises:
       InputError: the file exists but is not a readable image, or has the wrong size.
     """
@@ -173,7 +175,8 @@ def read_mask(path: str | os.PathLike, width: int | None = None, height: int | N
         raise InputError(
             f"{path}: image is {img.shape[1]}x{img.shape[0]}, expected {width}x{height}"
         )
-    return np.where(img > 127, 255, 0).astype(np.uint8)
+    threshold = 0 if img.max() == 1 else 127  # accept 0/1 masks as well as 0/255
+    return np.where(img > threshold, 255, 0).astype(np.uint8)
 
 
 def load_frame(

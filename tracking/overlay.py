@@ -67,7 +67,9 @@ def overlay_figure(
     ref_out = outline_points(joints, body, cameras)  # (F, C, P, K, 2)
     est_out = outline_points(np.asarray(estimate), body, cameras) if estimate is not None else None
     uv_ref = np.asarray(project_all(cameras, joints))  # (C, F, J, 2)
-    uv_est = np.asarray(project_all(cameras, np.asarray(estimate))) if estimate is not None else None
+    uv_est = (
+        np.asarray(project_all(cameras, np.asarray(estimate))) if estimate is not None else None
+    )
     fig, axes = plt.subplots(
         num_frames,
         num_cams,
@@ -85,7 +87,9 @@ def overlay_figure(
                 ax.text(0.5, 0.5, "dropped", transform=ax.transAxes, ha="center", color="k")
             else:
                 h, w = np.shape(m)
-                ax.imshow(np.asarray(m) > 0, cmap="gray_r", vmin=0, vmax=3.0, interpolation="nearest")
+                ax.imshow(
+                    np.asarray(m) > 0, cmap="gray_r", vmin=0, vmax=3.0, interpolation="nearest"
+                )
             sets = [(ref_out, uv_ref, REFERENCE_COLOUR)]
             if est_out is not None:
                 sets.append((est_out, uv_est, ESTIMATE_COLOUR))
@@ -157,7 +161,10 @@ def save_sequence_overlay(
         )
         body = body_from_skeleton(skel)
     masks = [
-        [read_mask(silhouette_path(seq.root, n, f), seq.width, seq.height) for n in seq.camera_names]
+        [
+            read_mask(silhouette_path(seq.root, n, f), seq.width, seq.height)
+            for n in seq.camera_names
+        ]
         for f in frames
     ]
     fig = overlay_figure(

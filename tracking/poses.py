@@ -15,12 +15,15 @@ plus a mapping onto the shared tree (:mod:`gcmfa.tracking.skeleton`). :func:`rig
   knees have three channels and small off-axis rotations, which the turn absorbs.
 
 Our FK from the result reproduces the source's own FK at the 15 markers to float precision (the
-tests check 1 mm). Frame 0 of the Hahne BVH releases (a T-pose) is dropped; 120 Hz clips are
+tests check 1 mm). Frame 0 of the Hahne BVH releases (a T-pose) is dropped, and for the Daz
+release also the four frames that blend out of it (``BVH_SKIP_FRAMES``); 120 Hz clips are
 resampled to 60 Hz by keeping every second frame (:func:`resample`).
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -30,9 +33,9 @@ from gcmfa.tracking import asfamc, bvh, deepmimic
 from gcmfa.tracking.kinematics import (
     exp_map_continuity,
     exp_map_to_matrix_np,
-    rotation_z_np,
     matrix_to_exp_map,
     quaternion_to_matrix,
+    rotation_z_np,
     swing_twist_z,
 )
 from gcmfa.tracking.skeleton import (
@@ -149,13 +152,12 @@ def fit_limb(R_par, R_up, A, B, C, o1, o2, axis, theta_ref):
     rho = np.hypot(beta, gamma)
     phi = np.arctan2(gamma, beta)
     delta = np.arccos(np.clip(K / rho, -1.0, 1.0))
-    cands = []
-    for th in (phi + delta, phi - delta):
-        th = th + 2 * np.pi * np.round((theta_ref - th) / (2 * np.pi))
-        cands.append(th)
-    theta = np.where(
-        np.abs(cands[0] - theta_ref) <= np.abs(cands[1] - theta_ref), cands[0], cands[1]
-    )
+
+    def wrap(x):
+        return np.arctan2(np.sin(x), np.cos(x))
+
+    c0, c1 = wrap(phi + delta), wrap(phi - delta)  # the two solutions, in (-pi, pi]
+    theta = np.where(np.abs(wrap(c0 - theta_ref)) <= np.abs(wrap(c1 - theta_ref)), c0, c1)
     # upper rotation: the source's, with its bone direction aligned exactly, then turned about it
     R0 = R_up
     R0 = _align(np.einsum("tab,b->ta", R0, o1), B - A) @ R0
@@ -230,7 +232,9 @@ def rig_to_motion(rig: Rig) -> Motion:
         return W[-1], origins[-1]
 
     # spine: bodies 1-3 (spine1, spine2, chest)
-    R_chest, chest_o = chain(sp["spine"], R0, ("spine1", "spine2", "chest"), rest[root_pt], (1, 2, 3))
+    R_chest, chest_o = chain(
+        sp["spine"], R0, ("spine1", "spine2", "chest"), rest[root_pt], (1, 2, 3)
+    )
     thorax = sp["thorax"]
     body_off[4] = rest[thorax] - chest_o
     # neck: bodies 4-6 (neck1 at the thorax, neck2, head)
@@ -252,7 +256,9 @@ def rig_to_motion(rig: Rig) -> Motion:
         o2 = rest[c] - rest[b]
         axis = rig.hinge_axes[n_mid]
         theta_ref = _log(_t(rots[up_rot]) @ rots[low_rot]) @ axis
-        local, theta = fit_limb(R_par, rots[up_rot], pts[a], pts[b], pts[c], o1, o2, axis, theta_ref)
+        local, theta = fit_limb(
+            R_par, rots[up_rot], pts[a], pts[b], pts[c], o1, o2, axis, theta_ref
+        )
         pose[:, layout[n_root]] = _log(local)
         pose[:, layout[n_mid]] = theta[:, None]
         body_off[bu] = rest[a] - par_o
@@ -263,7 +269,7 @@ def rig_to_motion(rig: Rig) -> Motion:
             point_off[JOINT_NAMES.index(n_toe)] = rest[toe[0]] - rest[b]
 
     # exp-map continuity over frames for every 3-vector block
-    for name, sl in pose_layout(False):
+    for _, sl in pose_layout(False):
         if sl.stop - sl.start == 3:
             pose[:, sl] = exp_map_continuity(pose[:, sl])
     markers = np.stack([pts[sp["markers"][m]] for m in MARKER_NAMES], axis=1)
@@ -276,7 +282,7 @@ def rig_to_motion(rig: Rig) -> Motion:
         pelvis=pelvis,
         skeleton=skel,
         source_markers=markers,
-        fps=rig.fps,
+        fps=round(float(rig.fps), 2),  # 1 / 0.00833333 -> 120.0
         source=rig.source,
         name=rig.name,
     )
@@ -292,7 +298,18 @@ MB_REQUIRED = (
     "LeftHand", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot",
     "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
 )  # fmt: skip
-BVH_DAZ_MM = 10.0  # Daz release: centimetres
+#: leading frames dropped: frame 0 of both Hahne releases is a T-pose; in the Daz release
+#: frames 1-4 blend out of it (joint angles step 0.2-0.7 rad per frame at 120 Hz, against at
+#: most 0.2 afterwards, in all 43 clips), so the Daz clips start at frame 5.
+BVH_SKIP_FRAMES = {"bvh_daz": 5, "bvh_mb": 1}
+BVH_DAZ_MM = 10.0
+#: hinge axes of the Daz skeleton (source axes, flexion positive)
+DAZ_HINGE_AXES = {
+    "l_elbow": (-0.120, -0.858, 0.500),
+    "r_elbow": (-0.120, 0.858, -0.500),
+    "l_knee": (1.0, 0.0, 0.0),
+    "r_knee": (1.0, 0.0, 0.0),
+}  # Daz release: centimetres
 BVH_MB_MM = asfamc.INCH_MM / 0.45  # MotionBuilder release: the CMU ASF unit
 
 
@@ -344,10 +361,13 @@ def rig_from_bvh(motion: bvh.BVHMotion, name: str | None = None, drop_first: boo
     Args:
       motion: the parsed file.
       name: clip name (default: the file name).
-      drop_first: drop frame 0 (the Hahne releases' T-pose).
+      drop_first: drop the leading T-pose frames (``BVH_SKIP_FRAMES``).
     """
     kind = bvh_kind(motion)
-    values = motion.values[1:] if drop_first and motion.num_frames > 1 else motion.values
+    skip = BVH_SKIP_FRAMES[kind] if drop_first else 0
+    if motion.num_frames <= skip:
+        raise InputError(f"{motion.path}: only {motion.num_frames} frames")
+    values = motion.values[skip:]
     scale = BVH_DAZ_MM if kind == "bvh_daz" else BVH_MB_MM
     pts, rts = _bvh_points(motion, values, scale)
     rest_vals = np.zeros((1, values.shape[1]))
@@ -377,18 +397,27 @@ def rig_from_bvh(motion: bvh.BVHMotion, name: str | None = None, drop_first: boo
             "r_arm": ("RightArm", "RightForeArm", "RightArm", "RightForeArm", "RightHand"),
             "l_leg": ("LeftUpLeg", "LeftLeg", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase"),
             "r_leg": (
-                "RightUpLeg", "RightLeg", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
+                "RightUpLeg",
+                "RightLeg",
+                "RightUpLeg",
+                "RightLeg",
+                "RightFoot",
+                "RightToeBase",
             ),  # fmt: skip
             "pelvis": "Hips",
         }
     spec["markers"] = _markers_spec(spec)
-    axes = {}
-    for key, mid in (("l_arm", "l_elbow"), ("r_arm", "r_elbow"), ("l_leg", "l_knee"),
-                     ("r_leg", "r_knee")):  # fmt: skip
-        up, low = spec[key][0], spec[key][1]
-        axes[mid], _ = _hinge_axis_from_data(_t(rts[up]) @ rts[low])
-    import os
-
+    if kind == "bvh_daz":
+        # the Daz skeleton is the same in every clip: fixed axes (the principal axes of the
+        # forearm/shin rotations, identical to 3 decimals over the clean clips; in 09_10 the
+        # shins are twisted by about 175 degrees and a data-driven axis would be wrong)
+        axes = {k: P_YUP_TO_ZUP @ _unit(np.asarray(v)) for k, v in DAZ_HINGE_AXES.items()}
+    else:
+        axes = {}
+        for key, mid in (("l_arm", "l_elbow"), ("r_arm", "r_elbow"), ("l_leg", "l_knee"),
+                         ("r_leg", "r_knee")):  # fmt: skip
+            up, low = spec[key][0], spec[key][1]
+            axes[mid], _ = _hinge_axis_from_data(_t(rts[up]) @ rts[low])
     return Rig(
         points=pts,
         rots=rts,
@@ -435,11 +464,17 @@ def rig_from_amc(motion: asfamc.AMCMotion, name: str | None = None) -> Rig:
     rest = {k: v[0] for k, v in rp.items()}
     spec = {
         "root": ("root", "root.start"),
-        "spine": [("lowerback", "lowerback.start"), ("upperback", "upperback.start"),
-                  ("thorax", "thorax.start")],  # fmt: skip
+        "spine": [
+            ("lowerback", "lowerback.start"),
+            ("upperback", "upperback.start"),
+            ("thorax", "thorax.start"),
+        ],  # fmt: skip
         "thorax": "lowerneck.start",
-        "neck": [("lowerneck", "lowerneck.start"), ("upperneck", "upperneck.start"),
-                 ("head", "head.start")],  # fmt: skip
+        "neck": [
+            ("lowerneck", "lowerneck.start"),
+            ("upperneck", "upperneck.start"),
+            ("head", "head.start"),
+        ],  # fmt: skip
         "head": "head.end",
         "l_arm": ("lhumerus", "lradius", "lhumerus.start", "lradius.start", "lradius.end"),
         "r_arm": ("rhumerus", "rradius", "rhumerus.start", "rradius.start", "rradius.end"),
@@ -454,8 +489,6 @@ def rig_from_amc(motion: asfamc.AMCMotion, name: str | None = None) -> Rig:
         low = spec[key][1]
         c = sk.axes[sk.index(low)]
         axes[mid] = P_YUP_TO_ZUP @ c[:, 0]  # the bone's local x axis: its one dof is rx
-    import os
-
     return Rig(
         points=pts,
         rots=rts,
@@ -500,11 +533,13 @@ def rig_from_deepmimic(
     spec["markers"] = _markers_spec(spec)
     axes = {
         mid: P_YUP_TO_ZUP @ skeleton.axes[j]
-        for mid, j in (("l_elbow", "left_elbow"), ("r_elbow", "right_elbow"),
-                       ("l_knee", "left_knee"), ("r_knee", "right_knee"))  # fmt: skip
+        for mid, j in (
+            ("l_elbow", "left_elbow"),
+            ("r_elbow", "right_elbow"),
+            ("l_knee", "left_knee"),
+            ("r_knee", "right_knee"),
+        )  # fmt: skip
     }
-    import os
-
     return Rig(
         points=pts,
         rots=rts,
@@ -560,11 +595,8 @@ def load_file(path, asf=None, target_fps: float | None = 60.0, drop_first: bool 
       path: the mocap file.
       asf: the ASF skeleton file for an AMC motion.
       target_fps: resample to this rate (None: keep the file's rate).
-      drop_first: BVH only: drop frame 0 (the Hahne releases' T-pose).
+      drop_first: BVH only: drop the leading T-pose frames (``BVH_SKIP_FRAMES``).
     """
-    import os
-    from pathlib import Path
-
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")

@@ -97,7 +97,7 @@ def outline_points(joints, body: BodyModel, cameras: Camera, num_contour: int = 
 
 
 def fill_outlines(outlines: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Fill the convex hull of each part's points: (P, K, 2) pixels -> (height, width) uint8 mask."""
+    """Fill the convex hull of each part's points: (P, K, 2) px -> (height, width) uint8 mask."""
     mask = np.zeros((height, width), np.uint8)
     scale = float(1 << SHIFT)
     lim = 1e6  # keep far-away (behind-camera) points inside int32 after the shift
@@ -167,10 +167,10 @@ def shadow_outlines(
 
 
 def place_in_capture_area(joints, floor_clearance_mm: float = 30.0) -> np.ndarray:
-    """Offset (3,) mm that centres a clip on the capture area and puts its lowest point on the floor.
+    """Offset (3,) mm that centres a clip in the capture area and puts it on the floor.
 
-    The clip's mean pelvis (joint 0 of the markers is the thorax, so the mean of all joints is
-    used) moves to x = y = 0; the lowest joint over the clip moves to ``floor_clearance_mm``.
+    The mean of all joints over the clip moves to x = y = 0; the lowest joint over the clip
+    moves to ``floor_clearance_mm`` above the floor (z = 0).
 
     Args:
       joints: (T, J, 3) mm.
@@ -178,6 +178,9 @@ def place_in_capture_area(joints, floor_clearance_mm: float = 30.0) -> np.ndarra
     joints = np.asarray(joints, np.float64)
     centre = joints.reshape(-1, 3).mean(axis=0)
     return np.array([-centre[0], -centre[1], floor_clearance_mm - joints[..., 2].min()])
+
+
+_FK_BATCH = None
 
 
 def render_sequence(
@@ -240,10 +243,15 @@ def render_sequence(
     params = noise_params(noise)
     if cameras is None:
         camera_names, cameras = default_rig(width, height)
+    if camera_names is None:
+        camera_names = [f"C{c + 1}" for c in range(np.shape(cameras.fc)[0])]
     pose = np.asarray(pose, np.float64)
     heading = np.asarray(heading, np.float64)
     pelvis = np.array(pelvis, np.float64)
-    fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
+    global _FK_BATCH
+    if _FK_BATCH is None:  # one compiled batch FK per process (not one per call)
+        _FK_BATCH = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
+    fk = _FK_BATCH
     skeleton = type(skeleton)(*[jnp.asarray(f) for f in skeleton])
     joints = np.asarray(
         fk(jnp.asarray(pose), jnp.asarray(heading), jnp.asarray(pelvis), skeleton), np.float64
@@ -254,6 +262,9 @@ def render_sequence(
     body = body_from_skeleton(skeleton)
     feet = [sk.JOINT_NAMES.index(n) for n in ("l_ankle", "r_ankle", "l_toe", "r_toe")]
     outlines = outline_points(joints, body, cameras)  # (T, C, P, K, 2)
+    u, v = outlines[..., 0], outlines[..., 1]
+    out_of_view = (u < 0) | (u > width - 1) | (v < 0) | (v > height - 1)
+    partly_out = int(np.count_nonzero(out_of_view.any(axis=(1, 2, 3))))
 
     def frames():
         for t in tqdm(range(len(joints)), desc="render", disable=not progress):
@@ -292,6 +303,7 @@ def render_sequence(
             "first_frame": int(first_frame),
             "seed": int(seed),
             "world_offset_mm": [float(v) for v in offset],
+            "frames_partly_out_of_view": partly_out,
             "noise_params": dataclasses.asdict(params),
             "body_radii_mm": {
                 "start": [float(r) for r in body.radius_start],

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -56,6 +58,17 @@ class Sequence(NamedTuple):
     num_frames: int
 
 
+def check_camera_names(names, where: str) -> list:
+    """Camera names are used as file and folder names: letters, digits, ``_`` and ``-`` only."""
+    names = list(names)
+    bad = [n for n in names if not isinstance(n, str) or not re.fullmatch(r"[A-Za-z0-9_-]+", n)]
+    if bad or not names or len(set(names)) != len(names):
+        raise InputError(
+            f"{where}: camera names must be distinct [A-Za-z0-9_-]+ names, got {names}"
+        )
+    return names
+
+
 def silhouette_path(root, camera_name: str, frame: int) -> Path:
     """Path of the PNG of one camera and frame: ``root/silhouettes/<camera>/%06d.png``."""
     return Path(root) / "silhouettes" / camera_name / f"{int(frame):06d}.png"
@@ -83,8 +96,9 @@ def open_sequence(path: str | os.PathLike) -> Sequence:
         if key not in meta:
             raise InputError(f"{meta_path}: missing key {key!r}")
     names = meta["cameras"]
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise InputError(f"{meta_path}: 'cameras' must be a non-empty list of names")
+    if not isinstance(names, list):
+        raise InputError(f"{meta_path}: 'cameras' must be a list of names")
+    names = check_camera_names(names, str(meta_path))
     try:
         width, height, frames = int(meta["width"]), int(meta["height"]), int(meta["frames"])
         fps = float(meta["fps"])
@@ -114,7 +128,7 @@ def read_groundtruth(seq) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as z:
             gt = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
         raise InputError(f"{path}: cannot read ({err})") from err
     missing = [k for k in GROUNDTRUTH_KEYS if k not in gt]
     if missing:
@@ -158,7 +172,7 @@ def write_sequence(
     """
     import cv2
 
-    names = list(camera_names)
+    names = check_camera_names(camera_names, "camera names")
     cams = unstack_cameras(cameras)
     if len(cams) != len(names):
         raise InputError(f"cameras: {len(cams)} cameras for {len(names)} names")

@@ -247,8 +247,6 @@ def corrupt_silhouettes(
 ) -> list[np.ndarray | None]:
     """Corrupt the masks of all cameras of one frame: (C, H, W) -> list of C masks or ``None``."""
     return [
-        corrupt_silhouette(
-            m, params, rng, None if shadow_polygons is None else shadow_polygons[c]
-        )
+        corrupt_silhouette(m, params, rng, None if shadow_polygons is None else shadow_polygons[c])
         for c, m in enumerate(masks)
     ]

@@ -291,7 +291,12 @@ _DEFAULT_BODY_OFFSETS = (
     (0.0, 0.0, -420.0),  # r_shin
 )
 # flexion is positive: elbows bend the forearm forward (+X), knees bend the shin backward
-_DEFAULT_HINGE = {8: (0.0, 0.0, -1.0), 10: (0.0, 0.0, 1.0), 12: (0.0, 1.0, 0.0), 14: (0.0, 1.0, 0.0)}
+_DEFAULT_HINGE = {
+    8: (0.0, 0.0, -1.0),
+    10: (0.0, 0.0, 1.0),
+    12: (0.0, 1.0, 0.0),
+    14: (0.0, 1.0, 0.0),
+}
 _DEFAULT_POINTS = {
     "l_wrist": (0.0, 240.0, 0.0),
     "r_wrist": (0.0, -240.0, 0.0),

@@ -82,6 +82,41 @@ def parse_frames(text: str | None, num_frames: int) -> tuple[int, int]:
     return start, stop
 
 
+def resolve_clip(spec: str) -> str:
+    """``ACTION:CLIP`` (or a bare registry clip id) -> a clip id of the registry.
+
+    CLIP is a full clip id (``walk:cmu_daz/07_11``), a suffix that names one clip of the action
+    (``walk:07_11``), or an index into the action's test clips (``walk:0``).
+    """
+    from gcmfa.errors import InputError
+    from gcmfa.tracking import datasets
+
+    clips = datasets.all_clips()
+    if spec in clips:
+        return spec
+    action, clip = spec.split(":", 1)
+    reg = datasets.registry()
+    if action not in reg:
+        raise InputError(
+            f"{spec}: unknown action {action!r} (one of {', '.join(reg)}), and not a clip id"
+        )
+    candidates = reg[action].test + reg[action].train
+    if clip.isdigit():
+        test = reg[action].test
+        if int(clip) >= len(test):
+            raise InputError(f"{spec}: {action} has {len(test)} test clips")
+        return test[int(clip)].clip_id
+    exact = [c.clip_id for c in candidates if c.clip_id == clip]
+    if exact:
+        return exact[0]
+    match = sorted({c.clip_id for c in candidates if c.clip_id.endswith(clip)})
+    if len(match) == 1:
+        return match[0]
+    if not match:
+        raise InputError(f"{spec}: no clip {clip!r} in action {action!r} (see `gcmfa data list`)")
+    raise InputError(f"{spec}: {clip!r} is ambiguous: {', '.join(match)}")
+
+
 def load_motion(spec: str, asf: str | None, fps: float):
     """Load MOCAP: a file path or ``ACTION:CLIP`` from the registry -> (Motion, source string)."""
     from gcmfa.errors import InputError
@@ -90,14 +125,11 @@ def load_motion(spec: str, asf: str | None, fps: float):
     path = Path(spec)
     if path.exists() or path.suffix.lower() in (".bvh", ".amc", ".txt", ".json"):
         return poses.load_file(path, asf=asf, target_fps=fps), str(path)
-    if ":" in spec:
-        try:
-            from gcmfa.tracking import datasets
-        except ModuleNotFoundError as err:
-            raise InputError(f"{spec}: the dataset registry is not available ({err})") from err
-        action, clip = spec.split(":", 1)
-        motion = datasets.load_clip(action, clip, target_fps=fps)
-        return motion, spec
+    if ":" in spec or "/" in spec:
+        from gcmfa.tracking import datasets
+
+        clip_id = resolve_clip(spec)
+        return datasets.load_clip(clip_id, target_fps=fps), clip_id
     raise InputError(f"{spec}: no such mocap file, and not ACTION:CLIP")
 
 
@@ -153,6 +185,7 @@ def run(args) -> int:
         "fps": meta["fps"],
         "noise": meta["noise"],
         "dropped": meta["dropped"],
+        "frames_partly_out_of_view": meta["frames_partly_out_of_view"],
         "seed": args.seed,
     }
     if args.json:

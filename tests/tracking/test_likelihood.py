@@ -54,7 +54,9 @@ def test_truth_beats_every_perturbation_and_cost_grows_with_size(clean):
     cams, w, h, truth, body, masks, obs = clean
     scales = (0.03, 0.06, 0.12, 0.25, 0.5)
     hyps = _hypotheses(truth, scales, 60, seed=1)
-    cost = np.asarray(lk.chamfer_cost(jnp.asarray(np.concatenate([truth[None], hyps])), obs, cams, body))
+    cost = np.asarray(
+        lk.chamfer_cost(jnp.asarray(np.concatenate([truth[None], hyps])), obs, cams, body)
+    )
     assert np.all(cost[1:] > cost[0]), (cost[0], cost[1:].min())
     means = cost[1:].reshape(len(scales), -1).mean(axis=1)
     assert np.all(np.diff(means) > 0), means
@@ -65,7 +67,7 @@ def test_truth_beats_every_perturbation_and_cost_grows_with_size(clean):
 def test_realistic_noise_truth_ranks_in_the_best_few_percent(clean):
     cams, w, h, truth, body, masks, _ = clean
     shadows = render.shadow_outlines(truth, FEET, cams)
-    hyps = _hypotheses(truth, (0.1, 0.2, 0.3), 100, seed=2)
+    hyps = _hypotheses(truth, (0.05, 0.1, 0.2, 0.3), 75, seed=2)
     all_h = jnp.asarray(np.concatenate([truth[None], hyps]))
     ranks = []
     for seed in range(4):
@@ -79,8 +81,12 @@ def test_realistic_noise_truth_ranks_in_the_best_few_percent(clean):
 
 def _raster_chamfer(model_mask, obs_mask):
     """Brute-force symmetric chamfer between two masks (mean pixel distances both ways)."""
-    d_obs = cv2.distanceTransform((obs_mask == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    d_mod = cv2.distanceTransform((model_mask == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_obs = cv2.distanceTransform(
+        (obs_mask == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+    )
+    d_mod = cv2.distanceTransform(
+        (model_mask == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+    )
     return d_obs[model_mask > 0].mean() + d_mod[obs_mask > 0].mean()
 
 
@@ -103,14 +109,15 @@ def test_gradients_are_finite_and_informative(clean):
     cams, w, h, truth, body, masks, obs = clean
     rng = np.random.default_rng(4)
     start = jnp.asarray(perturb(truth, 0.1, rng)[None])
-    g = jax.grad(lambda j: lk.chamfer_cost(j, obs, cams, body).sum())(start)
+    grad = jax.jit(jax.grad(lambda j: lk.chamfer_cost(j, obs, cams, body).sum()))
+    g = grad(start)
     assert np.all(np.isfinite(np.asarray(g))) and np.abs(np.asarray(g)).max() > 0
     # a small step against the gradient lowers the cost
     c0 = float(lk.chamfer_cost(start, obs, cams, body)[0])
     c1 = float(lk.chamfer_cost(start - 2.0 * g / jnp.abs(g).max(), obs, cams, body)[0])
     assert c1 < c0
     # finite at the truth too (zero distances, degenerate capsule directions)
-    g0 = jax.grad(lambda j: lk.chamfer_cost(j, obs, cams, body).sum())(jnp.asarray(truth[None]))
+    g0 = grad(jnp.asarray(truth[None]))
     assert np.all(np.isfinite(np.asarray(g0)))
 
 
@@ -133,21 +140,24 @@ def test_log_likelihood_fn_over_poses():
 
     names, cams, w, h = scaled_rig(0.5)
     skel = sk.default_skeleton(jnp.float64)
-    body = bm.body_from_skeleton(skel)
     rng = np.random.default_rng(6)
+    H = 64
     pose = 0.1 * rng.standard_normal(sk.POSE_DIM)
-    heading, pelvis = 0.4, np.array([200.0, -100.0, 950.0])
-    joints = forward_kinematics(jnp.asarray(pose), jnp.asarray(heading), jnp.asarray(pelvis), skel)
-    masks = render.render_silhouettes(joints, body, cams, w, h)
+    poses = pose + 0.15 * rng.standard_normal((H, sk.POSE_DIM))
+    poses[0], poses[1] = pose, 0.0  # the truth, and the rest pose (to size the body)
+    heading = jnp.full(H, 0.4)
+    pelvis = jnp.tile(jnp.array([200.0, -100.0, 950.0]), (H, 1))
+    joints = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))(
+        jnp.asarray(poses), heading, pelvis, skel
+    )  # one FK compilation for the whole test
+    body = bm.body_from_joints(np.asarray(joints[1]), sk.SEGMENTS, sk.JOINT_NAMES)
+    masks = render.render_silhouettes(joints[0], body, cams, w, h)
     obs = ob.preprocess_masks(masks, rng=0)
     fn = lk.make_log_likelihood_fn(skel, cams, body, temperature=2.0)
-    H = 64
-    poses = pose + 0.15 * rng.standard_normal((H, sk.POSE_DIM))
-    poses[0] = pose
-    ll = np.asarray(fn(jnp.asarray(poses), jnp.full(H, heading), jnp.tile(pelvis, (H, 1)), obs))
+    ll = np.asarray(fn(jnp.asarray(poses), heading, pelvis, obs))
     assert ll.shape == (H,) and np.argmax(ll) == 0
-    direct = -np.asarray(lk.chamfer_cost(joints[None], obs, cams, body))[0] / 2.0
-    np.testing.assert_allclose(ll[0], direct, rtol=1e-5)
+    direct = -np.asarray(lk.chamfer_cost(joints, obs, cams, body)) / 2.0
+    np.testing.assert_allclose(ll, direct, rtol=1e-5, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -183,3 +193,45 @@ def test_read_mask_errors(tmp_path, clean):
     ok = tmp_path / "ok.png"
     cv2.imwrite(str(ok), masks[0])
     np.testing.assert_array_equal(ob.read_mask(ok, w, h), masks[0])
+
+
+@pytest.mark.slow
+def test_full_size_real_clip_truth_ranks_best(tmp_path):
+    """Full size (640 x 480), a real clip rendered by `gcmfa render` with realistic noise: the
+    ground-truth pose ranks in the best 3% of 500 pose-space perturbations on every frame."""
+    from pathlib import Path
+
+    from gcmfa.cli import main
+    from gcmfa.tracking import sequence as sq
+    from gcmfa.tracking.datasets import data_root
+    from gcmfa.tracking.track import sequence_skeleton
+
+    clip = "cmu_bvh_daz_subset/07/07_11.bvh"
+    roots = [data_root(), Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"]
+    root = next((r for r in roots if (r / clip).exists()), None)
+    if root is None:
+        pytest.skip("clip not available")
+    out = tmp_path / "seq"
+    args = ["render", str(root / clip), "--out", str(out), "--frames", "0:60", "--seed", "1"]
+    assert main(args + ["--noise", "realistic"]) == 0
+    seq = sq.open_sequence(out)
+    gt = sq.read_groundtruth(seq)
+    skel = sequence_skeleton(gt)
+    body = bm.body_from_skeleton(skel)
+    fn = lk.make_log_likelihood_fn(skel, seq.cameras, body)
+    rng = np.random.default_rng(0)
+    H = 501
+    for t in range(0, 60, 12):
+        obs = ob.load_frame(seq, t)
+        if obs is None:
+            continue
+        poses = gt["pose"][t] + rng.choice([0.05, 0.1, 0.2], (H, 1)) * rng.standard_normal(
+            (H, gt["pose"].shape[1])
+        )
+        poses[0] = gt["pose"][t]
+        pelvis = gt["pelvis"][t] + 20.0 * rng.standard_normal((H, 3))
+        pelvis[0] = gt["pelvis"][t]
+        ll = np.asarray(
+            fn(jnp.asarray(poses), jnp.full(H, gt["heading"][t]), jnp.asarray(pelvis), obs)
+        )
+        assert np.mean(ll[1:] > ll[0]) <= 0.03, (t, np.mean(ll[1:] > ll[0]))

@@ -52,8 +52,10 @@ def test_silhouette_is_the_union_of_the_capsules(scene):
     surf = surf.reshape(len(SEGMENTS), 40, 48, 3)
     centres = a[:, None] + np.linspace(0, 1, 40)[None, :, None] * (b - a)[:, None]
     vol = np.concatenate(
-        [(centres[:, :, None] + f * (surf - centres[:, :, None])).reshape(-1, 3)
-         for f in (0.0, 0.3, 0.6, 0.85, 0.98)]
+        [
+            (centres[:, :, None] + f * (surf - centres[:, :, None])).reshape(-1, 3)
+            for f in (0.0, 0.3, 0.6, 0.85, 0.98)
+        ]
     )
     # the end spheres' caps
     rng = np.random.default_rng(0)
@@ -100,7 +102,11 @@ def test_noise_none_is_identity_and_levels_are_ordered(scene):
         rng = np.random.default_rng(1)
         e = []
         for _ in range(8):
-            for o, m in zip(sn.corrupt_silhouettes(masks[0], sn.NOISE_LEVELS[level], rng, shadows), masks[0], strict=True):
+            for o, m in zip(
+                sn.corrupt_silhouettes(masks[0], sn.NOISE_LEVELS[level], rng, shadows),
+                masks[0],
+                strict=True,
+            ):
                 if o is not None:
                     e.append(np.count_nonzero(o != m) / np.count_nonzero(m))
         errs[level] = np.mean(e)

@@ -65,4 +65,6 @@ def test_annealing_exponent_hits_survival_rate(alpha):
     beta = resampling.annealing_exponent(ll, alpha)
     ess = resampling.effective_sample_size(beta * ll)
     np.testing.assert_allclose(float(ess) / 500, alpha, rtol=1e-6)
-    np.testing.assert_allclose(float(jnp.exp(resampling.log_survival_rate(ll, beta))), alpha, rtol=1e-6)
+    np.testing.assert_allclose(
+        float(jnp.exp(resampling.log_survival_rate(ll, beta))), alpha, rtol=1e-6
+    )

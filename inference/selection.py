@@ -1,0 +1,706 @@
+"""Model selection by the bound F: top-down splits (S) and ARD pruning (d).
+
+The procedure (paper Sect. 5.1.1; DESIGN §4; Beal's VBMFA birth/death, notes/model_anchors.md §1.1):
+
+1. Start from S = 1 in a capacity of K component slots and d_max latent dimensions; converge.
+2. **Propose a split**: choose a parent with probability $\\propto \\exp(-\\omega F_s)$, where $F_s$ is
+   the component's share of the local bound normalised by its responsibility mass (so the
+   worst-fitting component per point is the likeliest), among the components not yet tried since
+   the last accepted split (Beal's passes over the candidates, drawn stochastically as the paper
+   does). Split it as Beal's birth: draw a direction $\\delta \\sim N(0, \\Lambda_s \\Sigma_s \\Lambda_s^T + \\Psi)$
+   from its local covariance and hard-partition its responsibilities by the sign of
+   $\\delta^T(x_n - \\mu_s)$; the child takes one half in a free slot (:func:`split_component`). The
+   global factors are rebuilt from the partitioned responsibilities (so the two halves' means sit
+   near $\\mu_s \\pm$ a multiple of $\\delta$, Beal's $\\mu \\pm \\delta$) and re-converged.
+3. **Accept iff F rose**: F includes $KL[q(\\pi) \\| p(\\pi)]$ over the *current* S active components
+   (gotcha 19). Otherwise restore the previous state.
+4. **Death**: after every convergence, components with responsibility mass $N_s < 1$
+   (Beal's ``removal = 1``) are removed (:func:`prune_components`) and the fit re-converged.
+5. **Stop** when every active component has failed once since the last accepted split, after
+   ``max_failures`` consecutive failures, or when the capacity K is full.
+6. **ARD** (:func:`active_dimensions`): latent dimension j is kept iff the mass-weighted data-space
+   variance its loading columns explain, $v_j = \\sum_s \\frac{N_s}{N} \\|E[\\Lambda_{s,:j}]\\|^2 \\,
+   E[\\Sigma_{s,jj}]$, exceeds ``ard_threshold`` (default 1) times the mean noise variance
+   $\\bar\\Psi = \\frac1D\\sum_i E[\\Psi_{ii}]$. Why: a direction that explains less variance than the
+   noise does along it is the one probabilistic PCA's maximum-likelihood solution drops
+   ($\\lambda_j \\le \\sigma^2$, Tipping & Bishop 1999), and the bound cannot distinguish it from noise.
+   The mean $E[\\Lambda]$ (not $E[\\Lambda\\Lambda^T]$, which for a pruned column is the prior variance)
+   and the product with $\\Sigma_{s,jj}$ (the scale split between $\\Lambda_s$ and $\\Sigma_s$ is not
+   identified) are what matter. An $E[\\rho]$-ratio rule (e.g. $10^3\\times$ the smallest) cannot work
+   with the default Gamma(1, 1) ARD prior: $E[\\rho_{sj}] = (a^* + D/2)/(b^* + \\dots) \\le a^* + D/2$,
+   so a dead column's precision saturates at about 2.5 for D = 3. E[rho] is still recorded in the
+   history. Inactive dimensions are then masked (``active_dims``) and the fit re-converged.
+
+Every step appends a record to an auditable history (:class:`Record`): the proposal, its parent
+and child slots, F before and after, whether it was accepted, S and d.
+
+The loop is written against a small backend interface (:class:`GCMFABackend` for the VBGCMFA via
+:mod:`gcmfa.inference.cavi`, :class:`VBMFABackend` for Beal's VBMFA of the post-coordination
+comparator), with a fixed capacity and active masks, so nothing recompiles as S and d change.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from gcmfa.models.priors import GCMFAPrior, default_prior
+from gcmfa.models.types import GCMFAConfig
+
+NOISE_MODELS = ("diagonal", "isotropic")
+# ----------------------------------------------------------------------------- pure proposals
+
+
+@jax.jit
+def split_component(
+    key: Array, resp: Array, x: Array, means: Array, covariances: Array, parent, child
+) -> tuple[Array, Array]:
+    """Beal's birth: hard-partition component ``parent``'s responsibilities into slot ``child``.
+
+    Args:
+      key: PRNG key for the split direction.
+      resp: (N, K) responsibilities.
+      x: (N, D) data.
+      means: (K, D) component means $E[\\mu_s]$.
+      covariances: (K, D, D) local covariances ($\\Lambda_s \\Sigma_s \\Lambda_s^T + \\Psi$).
+      parent, child: slot indices (int scalars; the child slot must be inactive).
+
+    Returns:
+      ``(new_resp (N, K), delta (D,))``: the parent keeps the points with
+      $\\delta^T(x_n - \\mu_s) \\le 0$, the child takes the others; $\\delta \\sim N(0, \\text{cov}_s)$.
+    """
+    cov = covariances[parent]
+    chol = jnp.linalg.cholesky(cov + 1e-9 * jnp.trace(cov) * jnp.eye(cov.shape[-1], dtype=cov.dtype))
+    delta = chol @ jax.random.normal(key, (cov.shape[-1],), cov.dtype)
+    side = (x - means[parent]) @ delta > 0  # (N,)
+    r_parent = resp[:, parent]
+    new = resp.at[:, child].set(jnp.where(side, r_parent, 0.0))
+    new = new.at[:, parent].set(jnp.where(side, 0.0, r_parent))
+    return new, delta
+
+
+@jax.jit
+def prune_components(resp: Array, active: Array, threshold: float = 1.0) -> tuple[Array, Array]:
+    """Remove active components whose responsibility mass is below ``threshold`` (Beal: 1 point).
+
+    Args:
+      resp: (N, K) responsibilities; active: (K,) bool.
+
+    Returns:
+      ``(resp, active)``: the removed components' responsibilities are zeroed and each row is
+      renormalised over the remaining ones (a row left with no mass is spread uniformly).
+    """
+    mass = jnp.sum(resp, axis=0)
+    keep = active & (mass >= threshold)
+    r = jnp.where(keep[None], resp, 0.0)
+    row = jnp.sum(r, axis=1, keepdims=True)
+    uniform = keep.astype(resp.dtype)[None] / jnp.maximum(jnp.sum(keep), 1)
+    r = jnp.where(row > 0, r / jnp.where(row > 0, row, 1.0), uniform)
+    return r, keep
+
+
+def choose_parent(key: Array, scores: np.ndarray, candidates: np.ndarray, omega: float) -> int:
+    """Draw a parent with probability $\\propto \\exp(-\\omega F_s)$ over ``candidates`` (paper 5.1.1)."""
+    scores = np.asarray(scores, dtype=np.float64)
+    logits = np.where(candidates & np.isfinite(scores), -omega * scores, -np.inf)
+    logits = logits - np.max(logits)
+    p = np.exp(logits)
+    p = p / p.sum()
+    u = float(jax.random.uniform(key))
+    return int(min(np.searchsorted(np.cumsum(p), u), len(p) - 1))
+
+
+# ----------------------------------------------------------------------------- history
+
+
+@dataclass
+class Record:
+    """One audited step of model selection."""
+
+    step: int
+    proposal: str  # "initial", "split", "death", "prune_dims", "fixed"
+    parent: int | None
+    child: int | None
+    elbo_before: float | None
+    elbo_after: float
+    accepted: bool
+    num_components: int
+    latent_dim: int
+    iterations: int
+    seconds: float
+    note: str = ""
+
+    def to_json(self) -> dict:
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+
+@dataclass
+class SelectionResult:
+    """The outcome of :func:`select_structure`."""
+
+    fit: Any  # the backend's fit object of the chosen structure
+    history: list[Record]
+    elbo: float
+    elbo_trace: np.ndarray  # F per sweep of the final re-convergence
+    iterations: int  # CAVI sweeps over all fits
+    splits_tried: int
+    splits_accepted: int
+    num_components: int
+    latent_dim: int
+    active_dims: np.ndarray
+    dim_variance: np.ndarray  # v_j of the ARD rule, (d_max,)
+    noise_level: float  # mean noise variance of the ARD rule
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+@dataclass
+class Fit:
+    state: Any
+    trace: np.ndarray
+
+    @property
+    def elbo(self) -> float:
+        return float(self.trace[-1])
+
+
+@partial(jax.jit, static_argnames="config")
+def isotropic_noise_step(state, x, prior: GCMFAPrior, config: GCMFAConfig):
+    """One CAVI sweep of the GCMFA with $\\Psi = \\sigma^2 I$ (an ML-II point estimate).
+
+    The sweep is :func:`gcmfa.inference.cavi.cavi_step`'s (E-step, then the M-step, whose last
+    update is the noise) with the noise update replaced by its isotropic coordinate maximum: with
+    $R_i$ the expected squared residual of coordinate i, F contains
+    $\\sum_i [\\tfrac N2 \\log\\psi - \\tfrac\\psi2 R_i]$, maximised by $\\psi = ND / \\sum_i R_i$, the
+    harmonic mean of the per-coordinate ML-II precisions $N / R_i$ that ``update_noise`` returns.
+    Requires ``prior.noise_precision is None`` (a point estimate; F then has no noise KL).
+    """
+    from gcmfa.inference import cavi
+    from gcmfa.inference.elbo import elbo
+    from gcmfa.inference.posterior import CAVIState, QPoint
+
+    local = cavi.e_step(state.posterior, state.local, x, prior)
+    post = cavi.m_step(state.posterior, local, x, prior)
+    psi = post.noise_precision.value
+    iso = psi.shape[-1] / jnp.sum(1.0 / psi)
+    post = post._replace(noise_precision=QPoint(jnp.full_like(psi, iso)))
+    f = elbo(post, local, x, prior)
+    return CAVIState(post, local, f, state.step + 1)
+
+
+class GCMFABackend:
+    """The VBGCMFA, fitted by CAVI (:mod:`gcmfa.inference.cavi`).
+
+    ``noise="diagonal"`` (the paper's shared diagonal $\\Psi$, with the prior's noise factor) or
+    ``"isotropic"`` ($\\Psi = \\sigma^2 I$, an ML-II point estimate, :func:`isotropic_noise_step`).
+    """
+
+    name = "vbgcmfa"
+
+    def __init__(self, x, config: GCMFAConfig, prior: GCMFAPrior | None = None, *, dtype=None,
+                 max_iter: int = 500, tol: float = 1e-6, noise: str = "diagonal"):
+        from gcmfa.inference import cavi
+
+        if noise not in NOISE_MODELS:
+            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+        self._cavi = cavi
+        self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+        self.x = jnp.asarray(x, self.dtype)
+        self.config = config
+        self.prior = prior if prior is not None else default_prior(x, config.latent_dim,
+                                                                    dtype=self.dtype)
+        self.noise = noise
+        if noise == "isotropic":
+            self.prior = self.prior._replace(noise_precision=None)
+        self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.prior)
+        self.max_iter, self.tol = max_iter, tol
+
+    def _fit_isotropic(self, state) -> Fit:
+        from gcmfa.inference.elbo import elbo
+
+        state = state._replace(elbo=elbo(state.posterior, state.local, self.x, self.prior))
+        trace = [float(state.elbo)]
+        for _ in range(self.max_iter):
+            state = isotropic_noise_step(state, self.x, self.prior, self.config)
+            trace.append(float(state.elbo))
+            if not np.isfinite(trace[-1]) or abs(trace[-1] - trace[-2]) <= self.tol * abs(
+                trace[-1]
+            ):
+                break
+        return Fit(state, np.asarray(trace))
+
+    def fit(self, resp, latent_mean, latent_cov=None, active=None, active_dims=None) -> Fit:
+        import warnings
+
+        c = self._cavi
+        state = c.init_state(self.x, self.config, self.prior, jnp.asarray(resp, self.dtype),
+                             jnp.asarray(latent_mean, self.dtype), latent_cov=latent_cov,
+                             active=active, active_dims=active_dims, dtype=self.dtype)
+        if self.noise == "isotropic":
+            return self._fit_isotropic(state)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", c.ConvergenceWarning)
+            state, trace = c.fit_cavi(self.x, self.config, self.prior, state,
+                                      max_iter=self.max_iter, tol=self.tol, dtype=self.dtype,
+                                      progress=False)
+        return Fit(state, trace)
+
+    def refit_masked(self, fit: Fit, resp, active, active_dims) -> Fit:
+        loc = fit.state.local
+        return self.fit(resp, loc.latent_mean, loc.latent_cov, active, active_dims)
+
+    def resp(self, fit: Fit) -> Array:
+        return fit.state.local.resp
+
+    def latent(self, fit: Fit):
+        return fit.state.local.latent_mean, fit.state.local.latent_cov
+
+    def active(self, fit: Fit) -> np.ndarray:
+        return np.asarray(fit.state.posterior.active)
+
+    def active_dims(self, fit: Fit) -> np.ndarray:
+        return np.asarray(fit.state.posterior.active_dims)
+
+    def scores(self, fit: Fit) -> np.ndarray:
+        from gcmfa.inference.elbo import component_shares
+
+        st = fit.state
+        return np.asarray(component_shares(st.posterior, st.local, self.x, self.prior))
+
+    def means(self, fit: Fit) -> Array:
+        return fit.state.posterior.loadings.mean[..., -1]
+
+    def covariances(self, fit: Fit) -> Array:
+        from gcmfa.inference.posterior import expected_precision
+
+        post = fit.state.posterior
+        dm = post.active_dims.astype(self.dtype)
+        lam = post.loadings.mean[..., :-1] * dm
+        sig = dm / expected_precision(post.latent_precision)
+        psi = 1.0 / expected_precision(post.noise_precision)
+        return jnp.einsum("sik,sk,sjk->sij", lam, sig, lam) + jnp.diag(psi)[None]
+
+    def dim_variance(self, fit: Fit) -> tuple[np.ndarray, float, np.ndarray]:
+        """(v_j (d,), mean noise variance, mass-weighted E[rho_j] (d,)) for the ARD rule."""
+        from gcmfa.inference.posterior import expected_precision
+
+        post = fit.state.posterior
+        active = np.asarray(post.active)
+        mass = np.asarray(jnp.sum(fit.state.local.resp, axis=0)) * active
+        w = mass / max(mass.sum(), 1e-12)
+        lam = np.asarray(post.loadings.mean[..., :-1])  # (K, D, d)
+        sig = 1.0 / np.asarray(expected_precision(post.latent_precision))  # (K, d)
+        per = np.sum(lam**2, axis=1) * sig * active[:, None]  # (K, d)
+        v = np.einsum("k,kd->d", w, per)
+        noise = float(np.mean(1.0 / np.asarray(expected_precision(post.noise_precision))))
+        rho = np.einsum("k,kd->d", w, np.asarray(expected_precision(post.ard_precision)))
+        return v, noise, rho, per
+
+
+class VBMFABackend:
+    """Beal's VBMFA (:mod:`gcmfa.inference.vbmfa`): no coordination, local z ~ N(0, I)."""
+
+    name = "vbmfa"
+
+    def __init__(self, x, config: GCMFAConfig, prior: GCMFAPrior | None = None, *, dtype=None,
+                 max_iter: int = 500, tol: float = 1e-6, noise: str = "diagonal"):
+        from gcmfa.inference import vbmfa
+
+        if noise not in NOISE_MODELS:
+            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+        self._vb = vbmfa
+        self.noise = noise
+        self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+        self.x = jnp.asarray(x, self.dtype)
+        self.config = config
+        self.vconfig = vbmfa.VBMFAConfig(config.num_components, config.latent_dim, config.obs_dim,
+                                         isotropic_noise=noise == "isotropic")
+        self.prior = prior if prior is not None else default_prior(x, config.latent_dim,
+                                                                    dtype=self.dtype)
+        self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.prior)
+        self.max_iter, self.tol = max_iter, tol
+
+    def fit(self, resp, latent_mean=None, latent_cov=None, active=None, active_dims=None) -> Fit:
+        resp = jnp.asarray(resp, self.dtype)
+        if active is not None:
+            resp = jnp.where(jnp.asarray(active)[None], resp, 0.0)
+            resp = resp / jnp.maximum(jnp.sum(resp, axis=1, keepdims=True), 1e-300)
+        state, trace = self._vb.fit_vbmfa(resp, self.x, self.prior, self.vconfig,
+                                          max_iter=self.max_iter, tol=self.tol)
+        return Fit(state, trace)
+
+    def refit_masked(self, fit: Fit, resp, active, active_dims) -> Fit:
+        return self.fit(resp, active=active)
+
+    def resp(self, fit: Fit) -> Array:
+        return fit.state.resp
+
+    def latent(self, fit: Fit):
+        return None, None
+
+    def active(self, fit: Fit) -> np.ndarray:
+        return np.asarray(fit.state.active)
+
+    def active_dims(self, fit: Fit) -> np.ndarray:
+        return np.ones(self.config.latent_dim, bool)
+
+    def scores(self, fit: Fit) -> np.ndarray:
+        return np.asarray(self._vb.component_scores(fit.state, self.x, self.prior, self.vconfig))
+
+    def means(self, fit: Fit) -> Array:
+        return self._vb.component_means(fit.state)
+
+    def covariances(self, fit: Fit) -> Array:
+        return self._vb.component_covariances(fit.state)
+
+    def dim_variance(self, fit: Fit):
+        """Per-component local columns are not shared, so v is (K, d) sorted per component."""
+        st = fit.state
+        active = np.asarray(st.active)
+        mass = np.asarray(jnp.sum(st.resp, axis=0)) * active
+        w = mass / max(mass.sum(), 1e-12)
+        per = np.sum(np.asarray(st.load_mean[..., 1:]) ** 2, axis=1) * active[:, None]  # (K, d)
+        col = np.sort(per, axis=1)[:, ::-1]
+        v = np.einsum("k,kd->d", w, col)  # mass-weighted, columns sorted by size per component
+        noise = float(np.mean(np.asarray(st.noise_var)))
+        rho = np.einsum("k,kd->d", w, np.sort(np.asarray(st.ard_shape / st.ard_rate), axis=1))
+        return v, noise, rho, per
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def active_dimensions(dim_variance: np.ndarray, noise_level: float,
+                      threshold: float = 1.0) -> np.ndarray:
+    """The ARD rule: dimension j is active iff $v_j > \\text{threshold} \\cdot \\bar\\Psi$ (module doc)."""
+    return np.asarray(dim_variance) > threshold * noise_level
+
+
+def _remove_dead(backend, fit: Fit, threshold: float, history: list, counter: list) -> Fit:
+    """Apply Beal's death rule until no active component has mass below ``threshold``."""
+    for _ in range(backend.config.num_components):
+        resp = backend.resp(fit)
+        active = backend.active(fit)
+        mass = np.asarray(jnp.sum(resp, axis=0))
+        dead = active & (mass < threshold)
+        if not dead.any():
+            return fit
+        t0 = time.perf_counter()
+        new_resp, keep = prune_components(resp, jnp.asarray(active), threshold)
+        before = fit.elbo
+        fit = backend.refit_masked(fit, new_resp, keep, backend.active_dims(fit))
+        counter[0] += len(fit.trace) - 1
+        history.append(Record(
+            len(history), "death", int(np.flatnonzero(dead)[0]), None, before, fit.elbo, True,
+            int(np.sum(keep)), int(np.sum(backend.active_dims(fit))), len(fit.trace) - 1,
+            time.perf_counter() - t0, note=f"removed slots {np.flatnonzero(dead).tolist()}",
+        ))
+    return fit
+
+
+def select_structure(
+    backend,
+    init_resp,
+    init_latent=None,
+    *,
+    key: Array | None = None,
+    omega: float = 1.0,
+    max_failures: int = 20,
+    death_threshold: float = 1.0,
+    ard_threshold: float = 1.0,
+    prune_dims: bool = True,
+    select_components: bool = True,
+    latent_source: str = "current",
+    progress=None,
+) -> SelectionResult:
+    """Choose S by splits and deaths and d by ARD, accepting a split iff F rose (module doc).
+
+    Args:
+      backend: :class:`GCMFABackend` or :class:`VBMFABackend`.
+      init_resp: (N, K) initial responsibilities (one column for S = 1).
+      init_latent: (N, d) initial latent means (LLE/PCA; the GCMFA backend needs them).
+      key: PRNG key of the parent draws and split directions (default key 0).
+      omega: temperature of the parent draw $\\propto \\exp(-\\omega F_s)$.
+      max_failures: stop after this many consecutive rejected splits.
+      death_threshold: remove components with responsibility mass below this (points).
+      ard_threshold: the ARD rule's multiple of the mean noise variance.
+      prune_dims: mask the inactive latent dimensions and re-converge at the end.
+      select_components: ``False`` fits the initial structure only (fixed S).
+      latent_source: the latent means a split proposal starts from: ``"current"`` (the
+        converged q(g_n)) or ``"initial"`` (the LLE/PCA initialisation, again).
+      progress: optional callable ``progress(record)`` called after every step.
+
+    Returns:
+      :class:`SelectionResult`.
+    """
+    if latent_source not in ("current", "initial"):
+        raise ValueError("latent_source must be 'current' or 'initial'")
+    key = jax.random.PRNGKey(0) if key is None else key
+    t_start = time.perf_counter()
+    history: list[Record] = []
+    sweeps = [0]
+    k_cap = backend.config.num_components
+    d_cap = backend.config.latent_dim
+
+    def log(rec):
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+
+    t0 = time.perf_counter()
+    init_resp = jnp.asarray(init_resp)
+    active0 = np.asarray(jnp.sum(init_resp, axis=0) > 0)
+    fit = backend.fit(init_resp, init_latent, None, jnp.asarray(active0), None)
+    sweeps[0] += len(fit.trace) - 1
+    log(Record(0, "initial" if select_components else "fixed", None, None, None, fit.elbo, True,
+               int(active0.sum()), int(np.sum(backend.active_dims(fit))), len(fit.trace) - 1,
+               time.perf_counter() - t0))
+    fit = _remove_dead(backend, fit, death_threshold, history, sweeps)
+
+    tried: set[int] = set()
+    failures = 0
+    splits_tried = splits_accepted = 0
+    while select_components and failures < max_failures:
+        active = backend.active(fit)
+        if active.all():
+            break  # capacity full
+        resp = backend.resp(fit)
+        mass = np.asarray(jnp.sum(resp, axis=0))
+        candidates = active & (mass >= 2 * death_threshold)
+        candidates[list(tried)] = False
+        if not candidates.any():
+            break  # a full pass over the components without an accepted split
+        key, k_parent, k_dir = jax.random.split(key, 3)
+        scores = backend.scores(fit)
+        parent = choose_parent(k_parent, scores, candidates, omega)
+        child = int(np.flatnonzero(~active)[0])
+        t0 = time.perf_counter()
+        new_resp, _ = split_component(k_dir, resp, backend.x, backend.means(fit),
+                                      backend.covariances(fit), parent, child)
+        splits_tried += 1
+        new_mass = np.asarray(jnp.sum(new_resp, axis=0))
+        new_active = active.copy()
+        new_active[child] = True
+        before = fit.elbo
+        if min(new_mass[parent], new_mass[child]) < death_threshold:
+            accepted, after, n_it, note = False, float("nan"), 0, "degenerate split"
+        else:
+            if latent_source == "initial" or init_latent is None:
+                lat_mean, lat_cov = init_latent, None
+            else:
+                lat_mean, lat_cov = backend.latent(fit)
+            cand = backend.fit(new_resp, lat_mean, lat_cov, jnp.asarray(new_active),
+                               jnp.asarray(backend.active_dims(fit)))
+            sweeps[0] += len(cand.trace) - 1
+            n_it = len(cand.trace) - 1
+            sub: list[Record] = []
+            cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
+            after = cand.elbo
+            accepted = bool(np.isfinite(after) and after > before)
+            note = f"{len(sub)} death(s) during re-convergence" if sub else ""
+        log(Record(len(history), "split", parent, child, before, after, accepted,
+                   int((backend.active(cand) if accepted else active).sum()),
+                   int(np.sum(backend.active_dims(fit))), n_it, time.perf_counter() - t0,
+                   note=note))
+        if accepted:
+            grew = backend.active(cand).sum() > active.sum()
+            fit = cand
+            splits_accepted += 1
+            if grew:
+                tried.clear()
+                failures = 0
+            else:  # F rose but a death undid the split: no net growth, keep counting the pass
+                tried.add(parent)
+                failures += 1
+        else:
+            tried.add(parent)
+            failures += 1
+
+    v, noise, rho, _ = backend.dim_variance(fit)
+    dims = active_dimensions(v, noise, ard_threshold) & backend.active_dims(fit)
+    if prune_dims and backend.name == "vbgcmfa" and not dims.all() and dims.any():
+        t0 = time.perf_counter()
+        before = fit.elbo
+        lat_mean, lat_cov = backend.latent(fit)
+        pruned = backend.fit(backend.resp(fit), lat_mean, lat_cov,
+                             jnp.asarray(backend.active(fit)), jnp.asarray(dims))
+        sweeps[0] += len(pruned.trace) - 1
+        pruned = _remove_dead(backend, pruned, death_threshold, history, sweeps)
+        log(Record(len(history), "prune_dims", None, None, before, pruned.elbo, True,
+                   int(backend.active(pruned).sum()), int(dims.sum()), len(pruned.trace) - 1,
+                   time.perf_counter() - t0,
+                   note=f"v_j={np.round(v, 6).tolist()} noise={noise:.6g} "
+                        f"E[rho_j]={np.round(rho, 4).tolist()} kept={dims.tolist()}"))
+        fit = pruned
+    v_final, noise_final, _, per = backend.dim_variance(fit)
+    comp_dims = np.sum(per > ard_threshold * noise_final, axis=1)[backend.active(fit)]
+    return SelectionResult(
+        fit=fit,
+        history=history,
+        elbo=fit.elbo,
+        elbo_trace=np.asarray(fit.trace),
+        iterations=sweeps[0],
+        splits_tried=splits_tried,
+        splits_accepted=splits_accepted,
+        num_components=int(backend.active(fit).sum()),
+        latent_dim=int(dims.sum()),
+        active_dims=dims,
+        dim_variance=np.asarray(v),
+        noise_level=noise,
+        seconds=time.perf_counter() - t_start,
+        extra={
+            "dim_rho": np.asarray(rho).tolist(),
+            "capacity": [k_cap, d_cap],
+            "component_dims": comp_dims.tolist(),
+            "dim_variance_final": np.asarray(v_final).tolist(),
+        },
+    )
+
+
+__all__ = [
+    "Fit",
+    "GCMFABackend",
+    "Record",
+    "SelectionResult",
+    "VBMFABackend",
+    "active_dimensions",
+    "choose_parent",
+    "prune_components",
+    "select_structure",
+    "split_component",
+]
+
+
+
+# ----------------------------------------------------------------------------- drivers
+
+
+@dataclass
+class FitOutput:
+    """A fitted model ready to save, its JSON summary and the selection record."""
+
+    fitted: Any  # gcmfa.inference.io.FittedModel
+    summary: dict
+    selection: SelectionResult
+
+
+def describe_prior(prior: GCMFAPrior) -> dict:
+    """A JSON description of the prior objects (family and hyperparameters)."""
+    out = {}
+    for name in prior._fields:
+        value = getattr(prior, name)
+        if value is None:
+            out[name] = None
+            continue
+        out[name] = {"family": type(value).__name__}
+        for f in value._fields:
+            arr = np.asarray(getattr(value, f))
+            out[name][f] = arr.tolist() if arr.size <= 64 else f"array{arr.shape}"
+    return out
+
+
+def summary_of(result: SelectionResult, method: str, seconds: float) -> dict:
+    """The ``--json`` summary of a fit (keys fixed by the CLI contract)."""
+    return {
+        "method": method,
+        "num_components": int(result.num_components),
+        "latent_dim": int(result.latent_dim),
+        "elbo": float(result.elbo),
+        "elbo_trace": [float(f) for f in result.elbo_trace],
+        "iterations": int(result.iterations),
+        "seconds": float(seconds),
+        "splits_tried": int(result.splits_tried),
+        "splits_accepted": int(result.splits_accepted),
+    }
+
+
+def fit_vbgcmfa(
+    x,
+    *,
+    max_components: int = 20,
+    max_latent_dim: int = 5,
+    components: int | None = None,
+    latent_dim: int | None = None,
+    init: str = "lle",
+    seed: int = 0,
+    prior: GCMFAPrior | None = None,
+    dtype=None,
+    max_iter: int = 500,
+    tol: float = 1e-6,
+    omega: float = 1.0,
+    max_failures: int = 20,
+    ard_threshold: float = 1.0,
+    n_neighbors: int = 12,
+    eigen_solver: str = "auto",
+    latent_source: str = "current",
+    noise: str = "diagonal",
+    progress=None,
+) -> FitOutput:
+    """Fit the VBGCMFA with model selection (or a fixed structure) and package the result.
+
+    With ``components`` and ``latent_dim`` both given the structure is fixed (capacity = S,
+    d_max = d, k-means initial responsibilities in the latent initialisation, no pruning);
+    otherwise S starts at 1 in a capacity of ``max_components`` and d is read by ARD from
+    ``max_latent_dim`` (:func:`select_structure`).
+
+    Returns:
+      :class:`FitOutput` whose ``fitted`` holds the compact point parameters (posterior means of the
+      active components and dimensions) and the full posterior.
+    """
+    from gcmfa.inference.initialise import initialise
+    from gcmfa.inference.io import FittedModel
+    from gcmfa.inference.posterior import posterior_means
+
+    t0 = time.perf_counter()
+    x = np.asarray(x)
+    fixed = components is not None and latent_dim is not None
+    k_cap = int(components) if fixed else int(max_components)
+    d_cap = int(latent_dim) if fixed else int(max_latent_dim)
+    config = GCMFAConfig(k_cap, d_cap, x.shape[1])
+    backend = GCMFABackend(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
+    start = initialise(x, capacity=k_cap, latent_dim=d_cap, num_components=k_cap if fixed else 1,
+                       method=init, seed=seed, n_neighbors=n_neighbors, eigen_solver=eigen_solver)
+    result = select_structure(
+        backend, start.resp, start.latent_mean, key=jax.random.PRNGKey(seed), omega=omega,
+        max_failures=max_failures, ard_threshold=ard_threshold, prune_dims=not fixed,
+        select_components=not fixed, latent_source=latent_source, progress=progress,
+    )
+    seconds = time.perf_counter() - t0
+    post = result.fit.state.posterior
+    params = posterior_means(post)
+    params = type(params)(*(np.asarray(a) for a in params))
+    summary = summary_of(result, "vbgcmfa", seconds)
+    summary["latent_dim"] = int(params.latent_dim)
+    meta = {
+        "method": "vbgcmfa",
+        "elbo": float(result.elbo),
+        "init": init,
+        "noise": noise,
+        "seed": int(seed),
+        "capacity": {"max_components": k_cap, "max_latent_dim": d_cap},
+        "prior": describe_prior(backend.prior),
+        "ard_rule": {
+            "rule": "keep dim j iff sum_s (N_s/N) ||E[Lambda_s[:, j]]||^2 E[Sigma_s,jj] "
+                    "> threshold * mean_i E[Psi_ii]",
+            "threshold": ard_threshold,
+            "dim_variance": result.dim_variance.tolist(),
+            "noise_level": result.noise_level,
+            "dim_rho": result.extra["dim_rho"],
+            "component_dims": result.extra["component_dims"],
+        },
+        "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
+    }
+    fitted = FittedModel(params=params, posterior=post, meta=meta,
+                         history=[r.to_json() for r in result.history])
+    return FitOutput(fitted, summary, result)

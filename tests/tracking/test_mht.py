@@ -1,0 +1,100 @@
+"""The multiple-hypothesis tracker (Algorithm 2): toy problem, merge/prune rules, a real clip."""
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from toy_tracking import toy_log_lik, toy_problem
+
+from gcmfa.tracking.filtering import run_tracker
+from gcmfa.tracking.mht import MHTConfig, MultipleHypothesisTracker
+
+CFG = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    params, prior, obs, start, truth = toy_problem(25)
+    mht = MultipleHypothesisTracker(toy_log_lik, params, prior, None, CFG)
+    return mht, params, obs, start, truth
+
+
+def test_mht_tracks_toy_with_missing_frames(toy):
+    mht, params, obs, start, (pose, heading, pelvis) = toy
+    obs = list(obs)
+    obs[8] = obs[9] = None
+    res = run_tracker(mht, obs, jax.random.PRNGKey(0), start)
+    assert np.all(np.isfinite(res.pose)) and list(np.flatnonzero(~res.observed)) == [8, 9]
+    err = np.abs(res.pose - pose).mean(1)
+    ok = np.ones(len(err), bool)
+    ok[8:11] = False  # the gap and the frame after it (prediction only, then recovery)
+    assert err[ok].mean() < 0.05, err
+    # in the gap the constant-velocity prediction beats holding the last observed pose
+    hold = np.abs(pose[8:10] - res.pose[7]).mean(1)
+    assert np.all(err[8:10] < hold), (err[8:10], hold)
+    assert np.linalg.norm(res.pelvis - pelvis, axis=1).mean() < 20.0
+
+
+def test_local_optimisation_never_decreases_objective(toy):
+    mht, params, obs, start, _ = toy
+    state, _ = mht.init(jax.random.PRNGKey(0), obs[0], start)
+    for t in range(1, 4):
+        state, _ = mht.step(jax.random.PRNGKey(t), state, obs[t])
+        info = mht.last_info
+        before, after = np.asarray(info.objective_before), np.asarray(info.objective_after)
+        ok = np.isfinite(before)
+        assert np.all(after[ok] >= before[ok] - 1e-6)
+        assert np.any(after[ok] > before[ok] + 1e-3)  # and it does improve something
+        w = np.exp(np.asarray(state.log_weight))
+        np.testing.assert_allclose(w.sum(), 1.0, rtol=1e-5)
+        assert 1 <= int(info.num_modes) <= CFG.max_modes
+
+
+def test_merge_and_prune_rules(toy):
+    params, prior, obs, start, _ = toy_problem(4)
+    mht = MultipleHypothesisTracker(
+        toy_log_lik, params, prior, None, replace(CFG, max_modes=3, latent_damping=1.0)
+    )
+    dz = params.latent_dim + 4
+    z = jnp.zeros((5, dz))
+    z = z.at[1].set(z[0] + 0.1)  # within the merge radius of candidate 0
+    z = z.at[2, 0].set(10.0)  # far away, weight comparable
+    z = z.at[3, 0].set(-10.0)  # far away, negligible weight -> pruned
+    z = z.at[4, 1].set(10.0)  # far away, -inf (inactive) -> dropped
+    scale = jnp.ones((5, dz))
+    logw = jnp.log(jnp.asarray([0.5, 0.2, 0.3, 1e-6, 0.0]))
+    logw = logw.at[4].set(-jnp.inf)
+    cov = jnp.zeros((5, params.latent_dim, params.latent_dim))
+    st = mht._merge_prune(z, scale, logw, z, cov)
+    w = np.exp(np.asarray(st.log_weight))
+    active = np.isfinite(np.asarray(st.log_weight))
+    assert active.sum() == 2
+    np.testing.assert_allclose(sorted(w[active]), [0.3, 0.7], rtol=1e-5)  # 0.5 + 0.2 merged
+    kept_g0 = np.asarray(st.g)[active][:, 0]
+    assert sorted(np.round(kept_g0, 3)) == [0.0, 10.0]
+
+
+@pytest.fixture(scope="module")
+def clean_training_sequence(tmp_path_factory):
+    from tracker_fixtures import render_small, walk_clips
+
+    return render_small(tmp_path_factory.mktemp("seq") / "walk", walk_clips()[0], num_frames=10)
+
+
+def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
+    """Stated bound: mean 15-marker error below 60 mm on 10 clean frames of a training clip,
+    started at the true state (a per-frame bound of 100 mm)."""
+    from tracker_fixtures import walk_model, walk_prior
+
+    from gcmfa.tracking.evaluate import evaluate_result
+    from gcmfa.tracking.sequence import read_groundtruth
+    from gcmfa.tracking.track import track_sequence
+
+    cfg = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
+    res = track_sequence(walk_model(), clean_training_sequence, "mht", walk_prior(),
+                         init_from_groundtruth=True, mht_config=cfg)
+    err = evaluate_result(res, read_groundtruth(clean_training_sequence))
+    assert err.mean_mm < 60.0, err.per_frame_mm
+    assert np.nanmax(err.per_frame_mm) < 100.0, err.per_frame_mm

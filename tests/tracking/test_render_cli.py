@@ -1,0 +1,208 @@
+"""``gcmfa render``: the sequence layout end to end, reading it back, and bad input."""
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcmfa.cli import main
+from gcmfa.tracking import camera as cm
+from gcmfa.tracking import observations as ob
+from gcmfa.tracking import sequence as sq
+
+REPO = Path(__file__).resolve().parents[2]
+CLIP = "cmu_bvh_daz_subset/07/07_11.bvh"
+
+
+def _data_root() -> Path:
+    from gcmfa.tracking.datasets import data_root
+
+    for root in (data_root(), REPO / "data" / "mocap", REPO.parent / "shared" / "data" / "mocap"):
+        if (root / CLIP).exists():
+            return root
+    pytest.skip(f"mocap clip {CLIP} not found under the data root")
+
+
+def _clip() -> Path:
+    return _data_root() / CLIP
+
+
+def _render(tmp_path, capsys, name, *extra):
+    out = tmp_path / name
+    rc = main(["render", str(_clip()), "--out", str(out), "--json", *extra])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    return out, summary
+
+
+@pytest.fixture(scope="module")
+def clean_seq(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render") / "clean"
+    assert (
+        main(["render", str(_clip()), "--out", str(out), "--frames", "10:14", "--noise", "none"])
+        == 0
+    )
+    return out
+
+
+def test_layout_and_markers_inside_clean_silhouettes(clean_seq):
+    seq = sq.open_sequence(clean_seq)
+    meta = seq.meta
+    assert meta["frames"] == 4 and meta["cameras"] == ["C1", "C2", "C3"]
+    assert (meta["width"], meta["height"], meta["noise"]) == (640, 480, "none")
+    assert abs(meta["fps"] - 60.0) < 1e-3 and meta["first_frame"] == 10
+    names, rig = cm.default_rig()
+    for a, b in zip(seq.cameras, rig, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+    gt = sq.read_groundtruth(seq)
+    assert gt["markers"].shape == (4, 15, 3) and len(gt["marker_names"]) == 15
+    assert gt["pose"].shape[0] == 4 and gt["heading"].shape == (4,) and gt["pelvis"].shape == (4, 3)
+    # centred in the capture area, on the floor
+    assert np.all(np.abs(gt["pelvis"][:, :2]) < 1500) and 700 < gt["pelvis"][:, 2].mean() < 1200
+    for t in range(4):
+        uv = np.asarray(cm.project_all(seq.cameras, jnp.asarray(gt["markers"][t])))
+        for c, n in enumerate(seq.camera_names):
+            m = ob.read_mask(sq.silhouette_path(clean_seq, n, t), 640, 480)
+            ij = np.round(uv[c]).astype(int)
+            assert np.all(m[ij[:, 1], ij[:, 0]] == 255), (t, n)
+
+
+def test_missing_pngs_are_missing_frames(clean_seq, tmp_path):
+    import shutil
+
+    seq_dir = tmp_path / "copy"
+    shutil.copytree(clean_seq, seq_dir)
+    obs = ob.load_frame(seq_dir, 1)
+    assert obs.distance.shape == (3, 480, 640) and list(obs.valid) == [1, 1, 1]
+    sq.silhouette_path(seq_dir, "C2", 1).unlink()
+    assert list(ob.load_frame(seq_dir, 1).valid) == [1, 0, 1]
+    for n in ("C1", "C3"):
+        sq.silhouette_path(seq_dir, n, 1).unlink()
+    assert ob.load_frame(seq_dir, 1) is None
+    with pytest.raises(sq.InputError):
+        ob.load_frame(seq_dir, 1, on_bad="raise")
+    # an unreadable PNG is an error, not a skip
+    sq.silhouette_path(seq_dir, "C1", 2).write_bytes(b"garbage")
+    with pytest.raises(sq.InputError, match="not a readable image"):
+        ob.load_frame(seq_dir, 2)
+
+
+def test_noise_is_seeded(tmp_path, capsys):
+    args = ("--frames", "0:3", "--noise", "heavy", "--width", "320", "--height", "240")
+    a, sa = _render(tmp_path, capsys, "a", *args, "--seed", "5")
+    b, _ = _render(tmp_path, capsys, "b", *args, "--seed", "5")
+    c, _ = _render(tmp_path, capsys, "c", *args, "--seed", "6")
+    assert sa["noise"] == "heavy" and sa["frames"] == 3 and sa["width"] == 320
+    pa = sorted(p.relative_to(a) for p in a.rglob("*.png"))
+    pb = sorted(p.relative_to(b) for p in b.rglob("*.png"))
+    assert pa == pb
+    same = all((a / p).read_bytes() == (b / p).read_bytes() for p in pa)
+    assert same
+    differ = any(not (c / p).exists() or (a / p).read_bytes() != (c / p).read_bytes() for p in pa)
+    assert differ
+
+
+def test_registry_clip(tmp_path, capsys, monkeypatch):
+    """MOCAP as ACTION:CLIP from the dataset registry (a suffix of the clip id is enough)."""
+    monkeypatch.setenv("GCMFA_DATA", str(_data_root()))
+    out = tmp_path / "walk"
+    assert main(["render", "walk:07_11", "--out", str(out), "--frames", "0:2", "--json",
+                 "--noise", "none", "--width", "160", "--height", "120"]) == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["source"] == "cmu_daz/07_11" and summary["frames"] == 2
+    assert sq.open_sequence(out).width == 160
+    assert main(["render", "walk:nope", "--out", str(tmp_path / "x")]) == 2
+    assert "no clip" in capsys.readouterr().err
+
+
+def test_overlay_png(clean_seq, tmp_path):
+    from gcmfa.tracking.overlay import save_sequence_overlay
+
+    gt = sq.read_groundtruth(clean_seq)
+    path = save_sequence_overlay(
+        tmp_path / "ov.png", clean_seq, [0, 3], estimate=gt["joints"][[0, 3]] + 50.0
+    )
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--frames", "5:2"], "selects no frame"),
+        (["--frames", "x"], "expected A:B"),
+        (["--cameras", "BAD"], "22 numbers"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):
+    if "BAD" in extra:
+        bad = tmp_path / "C1.cal"
+        bad.write_text("1 2 3\n")
+        extra = ["--cameras", str(bad)]
+    out = tmp_path / "seq"
+    rc = main(["render", str(_clip()), "--out", str(out), *extra])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_missing_mocap_exits_2(tmp_path, capsys):
+    rc = main(["render", str(tmp_path / "nope.bvh"), "--out", str(tmp_path / "s")])
+    assert rc == 2 and "no such file" in capsys.readouterr().err
+
+
+def _tiny_sequence(path, frames=2, gt=True):
+    names, cams = cm.default_rig()
+    m = np.zeros((12, 16), np.uint8)
+    m[3:9, 5:10] = 255
+    groundtruth = None
+    if gt:
+        groundtruth = {
+            "markers": np.zeros((frames, 15, 3)),
+            "marker_names": np.array(["m"] * 15),
+            "pose": np.zeros((frames, 36)),
+            "heading": np.zeros(frames),
+            "pelvis": np.zeros((frames, 3)),
+        }
+    return sq.write_sequence(
+        path, camera_names=names, cameras=cams, width=16, height=12, fps=60.0,
+        silhouettes=[[m, None, m]] * frames, groundtruth=groundtruth, noise="none",
+    )  # fmt: skip
+
+
+def test_sequence_round_trip_and_bad_folders(tmp_path):
+    meta = _tiny_sequence(tmp_path / "s")
+    assert meta["frames"] == 2 and meta["dropped"] == 2
+    seq = sq.open_sequence(tmp_path / "s")
+    assert seq.camera_names == ["C1", "C2", "C3"] and (seq.width, seq.height) == (16, 12)
+    assert not sq.silhouette_path(seq.root, "C2", 0).exists()
+    assert list(ob.load_frame(seq, 0, num_samples=8).valid) == [1, 0, 1]
+    assert sq.read_groundtruth(seq)["markers"].shape == (2, 15, 3)
+    _tiny_sequence(tmp_path / "nogt", gt=False)
+    assert sq.read_groundtruth(tmp_path / "nogt") is None
+    # a failed write leaves nothing behind
+    with pytest.raises(sq.InputError, match="groundtruth: 2 frames"):
+        names, cams = cm.default_rig()
+        m = np.zeros((12, 16), np.uint8)
+        sq.write_sequence(
+            tmp_path / "fail", camera_names=names, cameras=cams, width=16, height=12, fps=60,
+            silhouettes=[[m, m, m]], groundtruth=sq.read_groundtruth(seq),
+        )  # fmt: skip
+    assert not (tmp_path / "fail").exists()
+    # bad folders
+    with pytest.raises(sq.InputError, match="not a sequence folder"):
+        sq.open_sequence(tmp_path / "none")
+    (tmp_path / "s" / "calibration" / "C3.cal").unlink()
+    with pytest.raises(sq.InputError, match="calibration file missing"):
+        sq.open_sequence(tmp_path / "s")
+    (tmp_path / "s" / "meta.json").write_text('{"fps": 60, "frames": 2, "cameras": ["../x"], '
+                                              '"width": 16, "height": 12}')  # fmt: skip
+    with pytest.raises(sq.InputError, match="camera names"):
+        sq.open_sequence(tmp_path / "s")
+    (tmp_path / "s" / "meta.json").write_text("{not json")
+    with pytest.raises(sq.InputError, match="not valid JSON"):
+        sq.open_sequence(tmp_path / "s")
+    (tmp_path / "s" / "groundtruth.npz").write_bytes(b"garbage")
+    with pytest.raises(sq.InputError, match="cannot read"):
+        sq.read_groundtruth(tmp_path / "s")

@@ -1,0 +1,252 @@
+"""Track a silhouette sequence with one of the three trackers: the code behind ``gcmfa track``.
+
+:func:`track_sequence` opens a sequence folder (:mod:`gcmfa.tracking.sequence`), takes the
+subject's skeleton from its ground truth if present (HumanEva gives each subject's body
+measurements; a sequence without ground truth uses the default adult skeleton), builds the shared
+likelihood (:func:`gcmfa.tracking.likelihood.make_log_likelihood_fn`), preprocesses every frame
+(a frame without a usable silhouette becomes ``None``: prediction only), runs the tracker and
+returns the estimates with their 15 HumanEva markers.
+
+What the trackers need from training mocap besides the GCMFA (:class:`TrackingPrior`: root
+dynamics, per-frame pose change, pose bounds, a pose subsample for the APF/GPLVM) is read from
+``MODEL.tracking.npz`` next to the model. ``gcmfa track --train`` (mocap files or an ``.npz``
+with ``pose`` [``pelvis``, ``heading``]) writes it; the Table 6 experiment writes it when it fits
+the model. Without it, poses sampled from the fitted GCMFA itself stand in for the training poses
+and the root dynamics default to undamped constant velocity (a warning says so).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcmfa.errors import InputError
+from gcmfa.models.types import GCMFAParams
+from gcmfa.tracking.filtering import (
+    TrackEstimate,
+    TrackingPrior,
+    load_tracking_prior,
+    run_tracker,
+    save_tracking_prior,
+    tracking_prior_from_clips,
+)
+
+METHODS = ("mht", "apf", "gplvm")
+
+
+def tracking_prior_path(model_path) -> Path:
+    """``MODEL.tracking.npz`` next to ``MODEL.npz``."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".tracking.npz")
+
+
+def gplvm_cache_path(model_path) -> Path:
+    """``MODEL.gplvm.npz`` next to ``MODEL.npz``."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".gplvm.npz")
+
+
+def check_pose_dim(params: GCMFAParams, source: str = "model") -> None:
+    """Refuse a model whose data dimension is not the skeleton's pose dimension."""
+    from gcmfa.tracking.skeleton import POSE_DIM
+
+    if params.obs_dim != POSE_DIM:
+        raise InputError(
+            f"{source}: pose dimension {params.obs_dim}, but the tracker's skeleton has pose "
+            f"vectors of {POSE_DIM} numbers (gcmfa.tracking.skeleton.POSE_LAYOUT); fit the model "
+            "on mocap poses"
+        )
+
+
+def prior_from_model_samples(params: GCMFAParams, num: int = 500, seed: int = 0) -> TrackingPrior:
+    """A stand-in tracking prior from ancestral samples of the fitted GCMFA (Eqs. 4-5)."""
+    rng = np.random.default_rng(seed)
+    p = [np.asarray(a, np.float64) for a in params]
+    w, mu, lam, kappa, sig, psi = p
+    s = rng.choice(len(w), size=num, p=w / w.sum())
+    g = kappa[s] + np.sqrt(sig[s]) * rng.normal(size=kappa[s].shape)
+    x = mu[s] + np.einsum("nij,nj->ni", lam[s], g - kappa[s]) + np.sqrt(psi) * rng.normal(
+        size=(num, len(psi))
+    )
+    prior = tracking_prior_from_clips([x], max_poses=num)
+    # samples are independent, not a clip: take a tenth of the pose spread as per-frame change
+    return prior._replace(pose_step_std=0.1 * x.std(axis=0) + 1e-3,
+                          clip_ids=np.arange(len(prior.poses)))
+
+
+def load_training_clips(sources) -> tuple[list, list, list]:
+    """Poses, pelvis and heading clips from mocap files or ``.npz`` files.
+
+    A ``.npz`` holds ``pose`` (T, D) and optionally ``pelvis`` (T, 3), ``heading`` (T,) (one clip).
+    Mocap files are read by :func:`gcmfa.tracking.poses.load_file` at 60 Hz.
+    """
+    poses, pelvis, heading = [], [], []
+    for src in sources:
+        path = Path(src)
+        if path.suffix == ".npz":
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    arrays = {k: z[k] for k in z.files}
+            except (OSError, ValueError, EOFError) as err:
+                raise InputError(f"{path}: cannot read ({err})") from err
+            if "pose" not in arrays:
+                raise InputError(f"{path}: expected an array 'pose' (T, D)")
+            poses.append(arrays["pose"])
+            if "pelvis" in arrays and "heading" in arrays:
+                pelvis.append(arrays["pelvis"])
+                heading.append(arrays["heading"])
+        else:
+            from gcmfa.tracking.poses import load_file
+
+            m = load_file(path)
+            poses.append(m.pose)
+            pelvis.append(m.pelvis)
+            heading.append(m.heading)
+    if len(pelvis) != len(poses):
+        pelvis, heading = None, None
+    return poses, pelvis, heading
+
+
+def get_tracking_prior(model_path, params: GCMFAParams, train=None) -> TrackingPrior:
+    """The tracking prior: from ``train`` sources (and cached), the cache, or model samples."""
+    cache = tracking_prior_path(model_path)
+    if train:
+        poses, pelvis, heading = load_training_clips(train)
+        prior = tracking_prior_from_clips(poses, pelvis, heading)
+        if prior.pose_dim != params.obs_dim:
+            raise InputError(
+                f"--train: poses have {prior.pose_dim} numbers, the model {params.obs_dim}"
+            )
+        save_tracking_prior(cache, prior, {"sources": [str(s) for s in train]})
+        return prior
+    if cache.exists():
+        prior = load_tracking_prior(cache)
+        if prior.pose_dim != params.obs_dim:
+            raise InputError(f"{cache}: pose dimension {prior.pose_dim}, model {params.obs_dim}")
+        return prior
+    warnings.warn(
+        f"{cache} not found and no --train given: the APF/GPLVM training poses are sampled "
+        "from the GCMFA and the root dynamics are undamped constant velocity",
+        stacklevel=2,
+    )
+    return prior_from_model_samples(params)
+
+
+def build_tracker(method: str, log_lik, params, prior, cameras, model_path=None, *,
+                  num_particles=None, mht_config=None, gplvm_points=400):
+    """Construct the tracker of ``method`` (``mht``, ``apf`` or ``gplvm``).
+
+    The GPLVM (latent dimension d of the GCMFA) is fitted on the first ``gplvm_points`` stored
+    training poses, or loaded from ``MODEL.gplvm.npz`` when that matches.
+    """
+    if method == "mht":
+        from gcmfa.tracking.mht import MHTConfig, MultipleHypothesisTracker
+
+        return MultipleHypothesisTracker(log_lik, params, prior, cameras, mht_config or MHTConfig())
+    if method == "apf":
+        from gcmfa.tracking.apf import AnnealedParticleFilter, APFConfig
+
+        cfg = APFConfig() if num_particles is None else replace(APFConfig(), num_particles=num_particles)
+        return AnnealedParticleFilter(log_lik, prior, cameras, cfg)
+    if method == "gplvm":
+        from gcmfa.tracking.gplvm import fit_gplvm, fit_or_load_gplvm
+        from gcmfa.tracking.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
+
+        poses = np.asarray(prior.poses)[:gplvm_points]
+        d = int(params.latent_dim)
+        if model_path is not None:
+            gp = fit_or_load_gplvm(gplvm_cache_path(model_path), poses, d)
+        else:
+            gp = fit_gplvm(poses, d)
+        cfg = GPLVMPFConfig() if num_particles is None else replace(
+            GPLVMPFConfig(), num_particles=num_particles
+        )
+        sub = prior._replace(poses=poses, clip_ids=np.asarray(prior.clip_ids)[:gplvm_points])
+        return GPLVMParticleFilter(log_lik, gp, sub, cameras, cfg)
+    raise InputError(f"--method: unknown tracker {method!r}; choose one of {', '.join(METHODS)}")
+
+
+def sequence_skeleton(gt):
+    """The subject's skeleton from the ground truth (``skeleton_*`` arrays) or the default."""
+    from gcmfa.tracking.skeleton import Skeleton, default_skeleton, make_skeleton
+
+    if gt is not None and all(f"skeleton_{f}" in gt for f in Skeleton._fields):
+        return make_skeleton(*(gt[f"skeleton_{f}"] for f in Skeleton._fields))
+    return default_skeleton()
+
+
+def load_observations(seq, num_frames: int | None = None, seed: int = 0):
+    """Per-frame observations of a sequence (``None`` for frames without a usable silhouette)."""
+    from gcmfa.tracking.observations import load_frame
+
+    n = seq.num_frames if num_frames is None else min(num_frames, seq.num_frames)
+    return [load_frame(seq, t, seed=seed) for t in range(n)]
+
+
+def track_sequence(
+    params: GCMFAParams,
+    seq_path,
+    method: str,
+    prior: TrackingPrior,
+    *,
+    model_path=None,
+    seed: int = 0,
+    init_from_groundtruth: bool = False,
+    num_frames: int | None = None,
+    num_particles: int | None = None,
+    mht_config=None,
+    observations=None,
+    progress: bool = False,
+) -> dict:
+    """Track a sequence folder; returns the arrays of a RESULT file.
+
+    Returns:
+      dict with ``markers`` (T, 15, 3) mm, ``pose`` (T, D), ``pelvis`` (T, 3), ``heading`` (T,),
+      ``frames`` (T,), ``observed`` (T,) bool, ``seconds_per_frame`` (), ``seconds`` (T,),
+      ``setup_seconds`` () (building the tracker, e.g. fitting the GPLVM).
+    """
+    from gcmfa.tracking.body import body_from_skeleton
+    from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
+    from gcmfa.tracking.likelihood import make_log_likelihood_fn
+    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+
+    check_pose_dim(params, str(model_path or "model"))
+    seq = open_sequence(seq_path)
+    gt = read_groundtruth(seq)
+    skeleton = sequence_skeleton(gt)
+    cameras = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), seq.cameras)
+    log_lik = make_log_likelihood_fn(skeleton, cameras, body_from_skeleton(skeleton))
+    obs = observations if observations is not None else load_observations(seq, num_frames, seed)
+    start = None
+    if init_from_groundtruth:
+        if gt is None:
+            raise InputError(f"{seq_path}: --init-from-groundtruth needs groundtruth.npz")
+        start = TrackEstimate(gt["pose"][0], gt["heading"][0], gt["pelvis"][0])
+    tic = time.perf_counter()
+    tracker = build_tracker(method, log_lik, params, prior, cameras, model_path,
+                            num_particles=num_particles, mht_config=mht_config)
+    setup = time.perf_counter() - tic
+    res = run_tracker(tracker, obs, jax.random.PRNGKey(seed), start,
+                      progress=progress and sys.stderr.isatty())
+    fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
+    joints = fk(jnp.asarray(res.pose, jnp.float32), jnp.asarray(res.heading, jnp.float32),
+                jnp.asarray(res.pelvis, jnp.float32), skeleton)
+    markers = np.asarray(markers_from_joints(joints), np.float64)
+    return {
+        "markers": markers,
+        "pose": res.pose.astype(np.float64),
+        "pelvis": res.pelvis.astype(np.float64),
+        "heading": res.heading.astype(np.float64),
+        "frames": res.frames,
+        "observed": res.observed,
+        "seconds_per_frame": np.asarray(res.seconds_per_frame),
+        "seconds": res.seconds,
+        "setup_seconds": np.asarray(setup),
+    }
