@@ -480,6 +480,9 @@ def cavi_step(
     return new, CAVIInfo(elbo_terms=terms, delta=f - state.elbo)
 
 
+_elbo_jit = jax.jit(elbo)
+
+
 def _check_shapes(posterior: Posterior, data: Array, config: GCMFAConfig) -> None:
     k, obs_dim, d1 = posterior.loadings.mean.shape
     if (k, d1 - 1, obs_dim) != (config.num_components, config.latent_dim, config.obs_dim):
@@ -572,9 +575,11 @@ def init_state(
         active_dims=active_dims,
     )
     local = masked_local(local, posterior)
-    for _ in range(max(num_m_steps, 1)):
-        posterior = m_step(posterior, local, x, prior)
-    f = elbo(posterior, local, x, prior)
+    stats = sufficient_statistics(local, x, posterior)
+    for _ in range(max(num_m_steps, 1)):  # the M-step, update by update (shares their compiles)
+        for name in UPDATE_ORDER[2:]:
+            posterior = _GLOBAL_UPDATES[name](posterior, local, x, prior, stats)
+    f = _elbo_jit(posterior, local, x, prior)
     return CAVIState(posterior, local, f, jnp.zeros((), jnp.int32))
 
 
@@ -624,7 +629,7 @@ def fit_cavi(
     prior = _cast_prior(prior, dtype)
     if isinstance(init, CAVIState):
         state = _cast_state(init, dtype)
-        state = state._replace(elbo=elbo(state.posterior, state.local, x, prior))
+        state = state._replace(elbo=_elbo_jit(state.posterior, state.local, x, prior))
     elif isinstance(init, LocalPosterior):
         state = init_state(
             x, config, prior, init.resp, init.latent_mean, latent_cov=init.latent_cov, dtype=dtype

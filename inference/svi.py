@@ -44,6 +44,7 @@ References:
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import jax
@@ -55,7 +56,7 @@ from jax import Array
 from numpyro import handlers
 from numpyro.contrib.funsor import config_enumerate
 from numpyro.distributions import constraints
-from numpyro.infer import SVI, TraceEnum_ELBO
+from numpyro.infer import SVI, Trace_ELBO, TraceEnum_ELBO
 from numpyro.infer.autoguide import AutoNormal
 from numpyro.infer.initialization import init_to_median, init_to_value
 
@@ -272,11 +273,6 @@ def analytic_kl_sites(prior: GCMFAPrior, config: GCMFAConfig) -> tuple[str, ...]
     }
     if prior.noise_precision is not None:
         pairs["noise_precision"] = (gamma(D), prior.noise_precision.distribution((D,)))
-    if S == 1:
-        # NumPyro's funsor bookkeeping drops a size-1 plate from a KL term's dims
-        # ("Invalid shape: expected (), actual (1,)"): use the Monte Carlo term there.
-        pairs.pop("ard_precision")
-        pairs.pop("latent_precision")
     return tuple(name for name in _ANALYTIC_KL_SITES if name in pairs and _has_kl(*pairs[name]))
 
 
@@ -285,7 +281,7 @@ def svi_model(prior: GCMFAPrior, config: GCMFAConfig, guide: str = "meanfield"):
 
     Returns a callable with :func:`gcmfa_model` 's signature.
     """
-    if _check_guide(guide) == "meanfield":
+    if _check_guide(guide) == "meanfield" or config.num_components == 1:
         return gcmfa_model
     return config_enumerate(gcmfa_model)
 
@@ -373,9 +369,17 @@ def _floor_simplex(probs: Array) -> Array:
 # --------------------------------------------------------------------------------------------
 
 
-def elbo_loss(num_particles: int = 1) -> TraceEnum_ELBO:
+def elbo_loss(num_particles: int = 1, config: GCMFAConfig | None = None):
     """The loss for both guides: ``TraceEnum_ELBO`` with one plate level (``"data"`` or
-    ``"components"``); enumeration dims go at -2 and left."""
+    ``"components"``); enumeration dims go at -2 and left.
+
+    With S = 1 the assignment is deterministic (nothing to enumerate) and NumPyro 0.22's funsor
+    bookkeeping fails on a size-1 plate ("Invalid shape: expected (), actual (1,)"), so the plain
+    ``Trace_ELBO`` is used: the same objective (log q(s) = log p(s) = 0), Monte Carlo on every
+    continuous site.
+    """
+    if config is not None and config.num_components == 1:
+        return Trace_ELBO(num_particles=num_particles)
     return TraceEnum_ELBO(num_particles=num_particles, max_plate_nesting=1)
 
 
@@ -394,7 +398,7 @@ def _elbo_fn(config: GCMFAConfig, prior: GCMFAPrior, guide: str, num_particles: 
     if cache_key not in _ELBO_CACHE:
         model = svi_model(prior, config, guide)
         g = make_guide(guide)
-        loss = elbo_loss(num_particles)
+        loss = elbo_loss(num_particles, config)
 
         @jax.jit
         def fn(key, params, data, prior):
@@ -474,7 +478,7 @@ def fit_svi(
     prior: GCMFAPrior,
     guide: str = "meanfield",
     num_steps: int = 1000,
-    lr: float = 0.01,
+    lr: float | Any = 0.01,
     init: Any = None,
     *,
     num_particles: int = 1,
@@ -491,7 +495,7 @@ def fit_svi(
       prior: the prior objects; any prior with a ``distribution`` method, conjugate or not.
       guide: ``"meanfield"`` (CAVI's family, bound F) or ``"autonormal"`` (collapsed bound).
       num_steps: number of Adam steps.
-      lr: Adam step size.
+      lr: Adam step size, or a schedule ``step -> size`` (e.g. ``optax.exponential_decay``).
       init: starting point. ``None``: :func:`init_guide_params` (meanfield) or the prior median
         (autonormal). A CAVI state (anything :func:`guide_params_from_cavi` accepts): its
         parameters (meanfield) or its posterior means (autonormal). A ``dict``: a ``param_map``
@@ -524,13 +528,16 @@ def fit_svi(
 
     model = svi_model(prior, config, guide)
     g = make_guide(guide, init_values)
-    svi = SVI(model, g, numpyro.optim.Adam(lr), elbo_loss(num_particles))
-    state = svi.init(k_run, data, config, prior, init_params=init_params)
+    svi = SVI(model, g, numpyro.optim.Adam(lr), elbo_loss(num_particles, config))
+    with warnings.catch_warnings():
+        # S = 1: Trace_ELBO sees the (deterministic) discrete assignment site and warns
+        warnings.filterwarnings("ignore", message="Currently, SVI with Trace_ELBO")
+        state = svi.init(k_run, data, config, prior, init_params=init_params)
     # the compiled runner depends on the structure and, for autonormal, on nothing else either
     # (the initial values enter through the state), so it is cached
     cache_key = (
         guide,
-        float(lr),
+        float(lr) if isinstance(lr, (int, float)) else id(lr),
         num_particles,
         config,
         data.shape,

@@ -151,7 +151,14 @@ class AnnealedParticleFilter:
 
     # -- one annealing run over layers -------------------------------------------------------
     def _anneal(
-        self, key, particles: Particles, obs, scales, pose_std, pelvis_std, heading_std,
+        self,
+        key,
+        particles: Particles,
+        obs,
+        scales,
+        pose_std,
+        pelvis_std,
+        heading_std,
         adaptive=False,
     ):
         cfg = self.config
@@ -162,7 +169,9 @@ class AnnealedParticleFilter:
             key, k1, k2, k3, k4 = jax.random.split(key, 5)
             pose = p.pose + scale * pose_std * jax.random.normal(k1, p.pose.shape, self._dtype)
             pose = jnp.clip(pose, self._low, self._high)
-            pelvis = p.pelvis + scale * pelvis_std * jax.random.normal(k2, p.pelvis.shape, self._dtype)
+            pelvis = p.pelvis + scale * pelvis_std * jax.random.normal(
+                k2, p.pelvis.shape, self._dtype
+            )
             heading = p.heading + scale * heading_std * jax.random.normal(
                 k3, p.heading.shape, self._dtype
             )
@@ -244,7 +253,9 @@ class AnnealedParticleFilter:
             pelvis = centre + cfg.init_pelvis_std * jax.random.normal(k3, (n, 3), self._dtype)
             heading_std = jnp.asarray(cfg.init_heading_std, self._dtype)
         else:
-            pose = jnp.broadcast_to(jnp.asarray(start.pose, self._dtype), (n, self._pose_std.shape[0]))
+            pose = jnp.broadcast_to(
+                jnp.asarray(start.pose, self._dtype), (n, self._pose_std.shape[0])
+            )
             heading = jnp.full((n,), jnp.asarray(start.heading, self._dtype))
             pelvis = jnp.broadcast_to(jnp.asarray(start.pelvis, self._dtype), (n, 3))
             heading_std = None

@@ -174,7 +174,9 @@ def pose_step_std(poses: Sequence[np.ndarray], floor: float = 1e-3) -> np.ndarra
     Returns:
       (D,) standard deviations.
     """
-    steps = np.concatenate([np.diff(np.asarray(p, np.float64), axis=0) for p in poses if len(p) > 1])
+    steps = np.concatenate(
+        [np.diff(np.asarray(p, np.float64), axis=0) for p in poses if len(p) > 1]
+    )
     return np.maximum(np.sqrt(np.mean(steps**2, axis=0)), floor)
 
 

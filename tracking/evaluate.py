@@ -134,10 +134,10 @@ def evaluate_result(result: dict, groundtruth: dict, source: str = "result") -> 
         raise InputError(
             f"{source}: markers are {est.shape[1:]}, ground truth markers are {gt.shape[1:]}"
         )
-    if frames.shape[0] != est.shape[0] or frames.min(initial=0) < 0 or (
-        frames.size and frames.max() >= gt.shape[0]
+    if (
+        frames.shape[0] != est.shape[0]
+        or frames.min(initial=0) < 0
+        or (frames.size and frames.max() >= gt.shape[0])
     ):
-        raise InputError(
-            f"{source}: frames do not index the ground truth ({gt.shape[0]} frames)"
-        )
+        raise InputError(f"{source}: frames do not index the ground truth ({gt.shape[0]} frames)")
     return sequence_error(est, gt[frames], frames)

@@ -101,9 +101,7 @@ def pca_init(y: np.ndarray, latent_dim: int) -> np.ndarray:
     return x / np.maximum(x.std(axis=0), 1e-9)
 
 
-def fit_gplvm(
-    poses: np.ndarray, latent_dim: int, max_iter: int = 300, return_trace: bool = False
-):
+def fit_gplvm(poses: np.ndarray, latent_dim: int, max_iter: int = 300, return_trace: bool = False):
     """Fit a GPLVM to training poses by L-BFGS-B (float64, ``jax.value_and_grad``).
 
     Args:
@@ -155,7 +153,9 @@ def fit_gplvm(
         theta = res.x
         x = theta[: n * latent_dim].reshape(n, latent_dim)
         ls, ll, ln = theta[-3], theta[-2], theta[-1]
-        k = np.asarray(rbf(jnp.asarray(x), jnp.asarray(x), ls, ll)) + (np.exp(ln) + 1e-6) * np.eye(n)
+        k = np.asarray(rbf(jnp.asarray(x), jnp.asarray(x), ls, ll)) + (np.exp(ln) + 1e-6) * np.eye(
+            n
+        )
         alpha = np.linalg.solve(k, y)
     model = GPLVM(x, np.asarray(ls), np.asarray(ll), np.asarray(ln), alpha, y_mean, y_scale)
     return (model, trace) if return_trace else model
@@ -166,7 +166,9 @@ def decode(model: GPLVM, x: jax.Array) -> jax.Array:
     dtype = x.dtype
     lat = jnp.asarray(model.latent, dtype)
     flat = x.reshape(-1, x.shape[-1])
-    k = rbf(flat, lat, jnp.asarray(model.log_signal, dtype), jnp.asarray(model.log_lengthscale, dtype))
+    k = rbf(
+        flat, lat, jnp.asarray(model.log_signal, dtype), jnp.asarray(model.log_lengthscale, dtype)
+    )
     y = k @ jnp.asarray(model.alpha, dtype)
     pose = y * jnp.asarray(model.y_scale, dtype) + jnp.asarray(model.y_mean, dtype)
     return pose.reshape(*x.shape[:-1], pose.shape[-1])
@@ -174,7 +176,9 @@ def decode(model: GPLVM, x: jax.Array) -> jax.Array:
 
 def poses_fingerprint(poses: np.ndarray) -> str:
     """A short hash of the training poses (to detect a stale cache)."""
-    return hashlib.sha256(np.ascontiguousarray(np.asarray(poses, np.float64)).tobytes()).hexdigest()[:16]
+    return hashlib.sha256(
+        np.ascontiguousarray(np.asarray(poses, np.float64)).tobytes()
+    ).hexdigest()[:16]
 
 
 def save_gplvm(path, model: GPLVM, meta: dict | None = None) -> None:
@@ -203,7 +207,10 @@ def load_gplvm(path) -> tuple[GPLVM, dict]:
         raise InputError(f"{path}: no such GPLVM file") from None
     except (OSError, ValueError, KeyError, EOFError) as err:
         raise InputError(f"{path}: not a GPLVM file ({err})") from err
-    if header.get("format") != "gcmfa-gplvm" or header.get("format_version") != GPLVM_FORMAT_VERSION:
+    if (
+        header.get("format") != "gcmfa-gplvm"
+        or header.get("format_version") != GPLVM_FORMAT_VERSION
+    ):
         raise InputError(f"{path}: not a GPLVM file of format version {GPLVM_FORMAT_VERSION}")
     try:
         return GPLVM(**{f: arrays[f] for f in GPLVM._fields}), header

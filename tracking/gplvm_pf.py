@@ -111,7 +111,9 @@ class GPLVMParticleFilter:
 
     def _nearest_latent(self, pose):
         """Latent point of the training pose nearest to ``pose`` (for a given start state)."""
-        y = (pose - jnp.asarray(self.model.y_mean, pose.dtype)) / jnp.asarray(self.model.y_scale, pose.dtype)
+        y = (pose - jnp.asarray(self.model.y_mean, pose.dtype)) / jnp.asarray(
+            self.model.y_scale, pose.dtype
+        )
         train = decode(self.model, jnp.asarray(self.model.latent, pose.dtype))
         train = (train - jnp.asarray(self.model.y_mean, pose.dtype)) / jnp.asarray(
             self.model.y_scale, pose.dtype

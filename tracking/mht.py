@@ -240,8 +240,17 @@ class MultipleHypothesisTracker:
         return jnp.where(jnp.isfinite(ll), ll, -1e30)
 
     # -- the update shared by frame 0 and every later frame -----------------------------------
-    def _update(self, key, pred: Array, spread: Array, log_w: Array, parents: Array, obs, num_h,
-                uniform_heading: bool):
+    def _update(
+        self,
+        key,
+        pred: Array,
+        spread: Array,
+        log_w: Array,
+        parents: Array,
+        obs,
+        num_h,
+        uniform_heading: bool,
+    ):
         """Sample, score, refine, weight (Eq. 12), merge and prune.
 
         Args:
@@ -380,9 +389,12 @@ class MultipleHypothesisTracker:
     def _predicted(self, state: MHTState) -> MHTState:
         g = predict(self._latent_dyn, state.g, state.g_prev)
         pel = predict(self._root.pelvis, state.pelvis, state.pelvis_prev)
-        head = predict(self._root.heading, state.heading[:, None], state.heading_prev[:, None])[:, 0]
-        return MHTState(g, state.g, pel, state.pelvis, head, state.heading, state.log_weight,
-                        state.cov)
+        head = predict(self._root.heading, state.heading[:, None], state.heading_prev[:, None])[
+            :, 0
+        ]
+        return MHTState(
+            g, state.g, pel, state.pelvis, head, state.heading, state.log_weight, state.cov
+        )
 
     def _pack(self, g, pel, head):
         return jnp.concatenate([g, pel, head[:, None]], axis=-1)
@@ -403,7 +415,13 @@ class MultipleHypothesisTracker:
         pred = self._pack(p.g, p.pelvis, p.heading)
         parents = self._pack(state.g, state.pelvis, state.heading)
         new, info = self._update(
-            key, pred, spread, state.log_weight, parents, obs, self.config.hypotheses_per_mode,
+            key,
+            pred,
+            spread,
+            state.log_weight,
+            parents,
+            obs,
+            self.config.hypotheses_per_mode,
             False,
         )
         return new, self._estimate(new), info
@@ -426,8 +444,7 @@ class MultipleHypothesisTracker:
         log_w = jnp.log(self.params.weights)
         state, info = self._update(key, pred, spread, log_w, pred, obs, cfg.init_hypotheses, True)
         # frame 0 has no velocity: the previous state of every mode is the mode itself
-        state = state._replace(g_prev=state.g, pelvis_prev=state.pelvis,
-                               heading_prev=state.heading)
+        state = state._replace(g_prev=state.g, pelvis_prev=state.pelvis, heading_prev=state.heading)
         return state, info
 
     # -- public API ---------------------------------------------------------------------------
@@ -458,8 +475,9 @@ class MultipleHypothesisTracker:
         for _ in range(cfg.init_refine_steps):
             key, sub = jax.random.split(key)
             state, est, self.last_info = self._step(sub, state, obs)
-            state = state._replace(g_prev=state.g, pelvis_prev=state.pelvis,
-                                   heading_prev=state.heading)
+            state = state._replace(
+                g_prev=state.g, pelvis_prev=state.pelvis, heading_prev=state.heading
+            )
         return state, est
 
     def step(self, key, state: MHTState, obs):

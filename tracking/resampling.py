@@ -80,7 +80,9 @@ def get_resampler(name: str) -> ResampleFn:
     try:
         return RESAMPLERS[name]
     except KeyError:
-        raise ValueError(f"unknown resampler {name!r}; choose one of {sorted(RESAMPLERS)}") from None
+        raise ValueError(
+            f"unknown resampler {name!r}; choose one of {sorted(RESAMPLERS)}"
+        ) from None
 
 
 class NormalizedWeights(NamedTuple):
@@ -182,6 +184,9 @@ def annealing_exponent(
         return jnp.where(too_sharp, lo, mid), jnp.where(too_sharp, mid, hi)
 
     lo, hi = jax.lax.fori_loop(
-        0, num_iters, body, (jnp.asarray(log_beta_range[0], dtype), jnp.asarray(log_beta_range[1], dtype))
+        0,
+        num_iters,
+        body,
+        (jnp.asarray(log_beta_range[0], dtype), jnp.asarray(log_beta_range[1], dtype)),
     )
     return jnp.exp(0.5 * (lo + hi))

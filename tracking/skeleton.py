@@ -270,46 +270,47 @@ def bone_lengths(skeleton: Skeleton) -> dict[str, float]:
     }
 
 
-# An average adult (mm), T-pose facing +X, left towards +Y, Z up: the mean of the five HDM05
-# actors' ASF skeletons mapped onto this tree (rounded to 0.1 mm; regenerate with
-# ``gcmfa.tracking.poses.average_skeleton``).
+# An average adult (mm): the mean of the five HDM05 actors' ASF skeletons mapped onto this tree
+# (rest pose = the ASF rest pose: T-pose, legs 20 degrees apart; facing +X, left towards +Y,
+# Z up; standing height about 1.68 m). Regenerate with ``gcmfa.tracking.datasets`` (mean of
+# ``load_clip(...).skeleton`` over one clip per actor).
 _DEFAULT_BODY_OFFSETS = (
-    (0.0, 0.0, 0.0),  # pelvis (unused)
-    (0.0, 0.0, 0.0),  # spine1 at the pelvis
-    (-1.3, 0.0, 116.0),  # spine2
-    (0.7, 0.0, 116.0),  # chest
-    (1.0, 0.0, 114.0),  # neck1 (thorax)
-    (4.0, 0.0, 91.0),  # neck2
-    (-1.0, 0.0, 92.0),  # head base
-    (0.0, 170.0, 50.0),  # l_upper_arm (l shoulder) in chest
-    (0.0, 290.0, 0.0),  # l_forearm (elbow)
-    (0.0, -170.0, 50.0),  # r_upper_arm
-    (0.0, -290.0, 0.0),  # r_forearm
-    (0.0, 95.0, -70.0),  # l_thigh (l hip) in pelvis
-    (0.0, 0.0, -420.0),  # l_shin (knee)
-    (0.0, -95.0, -70.0),  # r_thigh
-    (0.0, 0.0, -420.0),  # r_shin
+    (0.0, 0.0, 0.0),  # pelvis (unused: the pelvis position is an FK argument)
+    (0.0, 0.0, 0.0),  # spine1 starts at the pelvis (ASF lowerback)
+    (-15.1, 0.6, 139.2),  # spine2
+    (-6.2, 0.0, 141.9),  # chest
+    (-0.1, -0.2, 143.5),  # neck1 = thorax
+    (-0.5, -2.3, 88.9),  # neck2
+    (-7.4, 4.9, 88.0),  # head base
+    (-12.7, 233.9, 178.3),  # l_upper_arm (l shoulder) in the chest frame
+    (0.0, 278.9, 0.0),  # l_forearm (l elbow)
+    (6.6, -230.2, 164.2),  # r_upper_arm
+    (0.0, -277.0, 0.0),  # r_forearm
+    (43.7, 86.4, -104.7),  # l_thigh (l hip) in the pelvis frame
+    (0.0, 140.0, -384.8),  # l_shin (l knee)
+    (43.7, -83.4, -104.7),  # r_thigh
+    (0.0, -138.9, -381.5),  # r_shin
 )
-# flexion is positive: elbows bend the forearm forward (+X), knees bend the shin backward
+# flexion is positive: elbows bend the forearm forward, knees bend the shin backward
 _DEFAULT_HINGE = {
-    8: (0.0, 0.0, -1.0),
-    10: (0.0, 0.0, 1.0),
-    12: (0.0, 1.0, 0.0),
-    14: (0.0, 1.0, 0.0),
+    8: (0.5, 0.0, -0.866),
+    10: (-0.5, 0.0, 0.866),
+    12: (0.0, 0.9397, 0.342),
+    14: (0.0, 0.9397, -0.342),
 }
 _DEFAULT_POINTS = {
-    "l_wrist": (0.0, 240.0, 0.0),
-    "r_wrist": (0.0, -240.0, 0.0),
-    "l_ankle": (0.0, 0.0, -410.0),
-    "r_ankle": (0.0, 0.0, -410.0),
-    "head": (10.0, 0.0, 180.0),
-    "l_toe": (140.0, 0.0, -470.0),
-    "r_toe": (140.0, 0.0, -470.0),
+    "l_wrist": (-0.6, 187.1, 1.0),
+    "r_wrist": (-0.1, -180.9, 0.2),
+    "l_ankle": (0.0, 146.6, -402.8),
+    "r_ankle": (0.0, -148.5, -408.1),
+    "head": (-2.8, 1.8, 91.6),
+    "l_toe": (130.1, 168.8, -463.7),
+    "r_toe": (131.8, -170.1, -467.4),
 }
 
 
 def default_skeleton(dtype=jnp.float32) -> Skeleton:
-    """A sensible average adult skeleton (about 1.7 m tall), for tests and defaults."""
+    """An average adult skeleton (the HDM05 actors' mean, about 1.68 m), for tests and defaults."""
     hinge = np.zeros((NUM_BODIES, 3))
     for b, ax in _DEFAULT_HINGE.items():
         hinge[b] = ax

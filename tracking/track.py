@@ -72,13 +72,16 @@ def prior_from_model_samples(params: GCMFAParams, num: int = 500, seed: int = 0)
     w, mu, lam, kappa, sig, psi = p
     s = rng.choice(len(w), size=num, p=w / w.sum())
     g = kappa[s] + np.sqrt(sig[s]) * rng.normal(size=kappa[s].shape)
-    x = mu[s] + np.einsum("nij,nj->ni", lam[s], g - kappa[s]) + np.sqrt(psi) * rng.normal(
-        size=(num, len(psi))
+    x = (
+        mu[s]
+        + np.einsum("nij,nj->ni", lam[s], g - kappa[s])
+        + np.sqrt(psi) * rng.normal(size=(num, len(psi)))
     )
     prior = tracking_prior_from_clips([x], max_poses=num)
     # samples are independent, not a clip: take a tenth of the pose spread as per-frame change
-    return prior._replace(pose_step_std=0.1 * x.std(axis=0) + 1e-3,
-                          clip_ids=np.arange(len(prior.poses)))
+    return prior._replace(
+        pose_step_std=0.1 * x.std(axis=0) + 1e-3, clip_ids=np.arange(len(prior.poses))
+    )
 
 
 def load_training_clips(sources) -> tuple[list, list, list]:
@@ -139,8 +142,18 @@ def get_tracking_prior(model_path, params: GCMFAParams, train=None) -> TrackingP
     return prior_from_model_samples(params)
 
 
-def build_tracker(method: str, log_lik, params, prior, cameras, model_path=None, *,
-                  num_particles=None, mht_config=None, gplvm_points=400):
+def build_tracker(
+    method: str,
+    log_lik,
+    params,
+    prior,
+    cameras,
+    model_path=None,
+    *,
+    num_particles=None,
+    mht_config=None,
+    gplvm_points=400,
+):
     """Construct the tracker of ``method`` (``mht``, ``apf`` or ``gplvm``).
 
     The GPLVM (latent dimension d of the GCMFA) is fitted on the first ``gplvm_points`` stored
@@ -153,7 +166,11 @@ def build_tracker(method: str, log_lik, params, prior, cameras, model_path=None,
     if method == "apf":
         from gcmfa.tracking.apf import AnnealedParticleFilter, APFConfig
 
-        cfg = APFConfig() if num_particles is None else replace(APFConfig(), num_particles=num_particles)
+        cfg = (
+            APFConfig()
+            if num_particles is None
+            else replace(APFConfig(), num_particles=num_particles)
+        )
         return AnnealedParticleFilter(log_lik, prior, cameras, cfg)
     if method == "gplvm":
         from gcmfa.tracking.gplvm import fit_gplvm, fit_or_load_gplvm
@@ -165,8 +182,10 @@ def build_tracker(method: str, log_lik, params, prior, cameras, model_path=None,
             gp = fit_or_load_gplvm(gplvm_cache_path(model_path), poses, d)
         else:
             gp = fit_gplvm(poses, d)
-        cfg = GPLVMPFConfig() if num_particles is None else replace(
-            GPLVMPFConfig(), num_particles=num_particles
+        cfg = (
+            GPLVMPFConfig()
+            if num_particles is None
+            else replace(GPLVMPFConfig(), num_particles=num_particles)
         )
         sub = prior._replace(poses=poses, clip_ids=np.asarray(prior.clip_ids)[:gplvm_points])
         return GPLVMParticleFilter(log_lik, gp, sub, cameras, cfg)
@@ -230,14 +249,27 @@ def track_sequence(
             raise InputError(f"{seq_path}: --init-from-groundtruth needs groundtruth.npz")
         start = TrackEstimate(gt["pose"][0], gt["heading"][0], gt["pelvis"][0])
     tic = time.perf_counter()
-    tracker = build_tracker(method, log_lik, params, prior, cameras, model_path,
-                            num_particles=num_particles, mht_config=mht_config)
+    tracker = build_tracker(
+        method,
+        log_lik,
+        params,
+        prior,
+        cameras,
+        model_path,
+        num_particles=num_particles,
+        mht_config=mht_config,
+    )
     setup = time.perf_counter() - tic
-    res = run_tracker(tracker, obs, jax.random.PRNGKey(seed), start,
-                      progress=progress and sys.stderr.isatty())
+    res = run_tracker(
+        tracker, obs, jax.random.PRNGKey(seed), start, progress=progress and sys.stderr.isatty()
+    )
     fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
-    joints = fk(jnp.asarray(res.pose, jnp.float32), jnp.asarray(res.heading, jnp.float32),
-                jnp.asarray(res.pelvis, jnp.float32), skeleton)
+    joints = fk(
+        jnp.asarray(res.pose, jnp.float32),
+        jnp.asarray(res.heading, jnp.float32),
+        jnp.asarray(res.pelvis, jnp.float32),
+        skeleton,
+    )
     markers = np.asarray(markers_from_joints(joints), np.float64)
     return {
         "markers": markers,

@@ -35,7 +35,5 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(
-            f"{len(summary['frames'])} frames: mean {err.mean_mm:.2f} mm, sd {err.sd_mm:.2f} mm"
-        )
+        print(f"{len(summary['frames'])} frames: mean {err.mean_mm:.2f} mm, sd {err.sd_mm:.2f} mm")
     return 0

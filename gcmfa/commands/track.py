@@ -80,8 +80,9 @@ def run(args) -> int:
         "init": "groundtruth" if args.init_from_groundtruth else "silhouettes",
     }
     with atomic_file(args.out) as tmp:
-        np.savez(tmp, header=np.asarray(json.dumps(header)), method=np.asarray(args.method),
-                 **result)
+        np.savez(
+            tmp, header=np.asarray(json.dumps(header)), method=np.asarray(args.method), **result
+        )
     summary = {
         **header,
         "out": str(args.out),

@@ -116,13 +116,14 @@ def reconstruction_errors(recon: np.ndarray, target: np.ndarray) -> dict:
     }
 
 
-def fit_method(method: str, x: np.ndarray, *, seed: int, quick: bool = False, **kwargs):
+def fit_method(method: str, x: np.ndarray, *, seed: int, quick: bool = False,
+               noise_model: str = "diagonal", **kwargs):
     """Fit one method with model selection; returns a :class:`~gcmfa.inference.selection.FitOutput`."""
     from gcmfa.inference.alignment import fit_post_coordination
     from gcmfa.inference.selection import fit_vbgcmfa
 
     opts = dict(max_components=kwargs.pop("max_components", 16),
-                max_latent_dim=kwargs.pop("max_latent_dim", 3), seed=seed)
+                max_latent_dim=kwargs.pop("max_latent_dim", 3), seed=seed, noise=noise_model)
     if quick:
         opts.update(max_iter=150, tol=1e-5, max_failures=4)
     opts.update(kwargs)
@@ -155,6 +156,7 @@ def run_one(generator: str, seed: int, *, n: int = 1200, noise: float = 0.06, qu
     """Fit both methods on one data set and evaluate them; returns a JSON-able dict (+ arrays)."""
     noisy, clean, t = make_data(generator, n, noise, seed)
     out = {"generator": generator, "seed": seed, "n": n, "noise": noise,
+           "noise_model": kwargs.get("noise_model", "diagonal"),
            "floor": noise_floor(generator, noisy, clean), "methods": {}}
     arrays = {"noisy": noisy, "clean": clean, "t": t}
     for method in methods:

@@ -22,37 +22,58 @@ from gcmfa.inference.posterior import (
     QRowGaussian,
 )
 from gcmfa.models.priors import default_prior
-from gcmfa.models.synthetic import random_params, sample_gcmfa
 from gcmfa.models.types import GCMFAConfig
 
 CAPACITY = GCMFAConfig(num_components=3, latent_dim=3, obs_dim=5)
 NUM_DATA = 40
 
 
-def make_problem(seed: int, num_active: int, num_dims: int, *, noise_prior: bool = True,
-                 num_data: int = NUM_DATA, config: GCMFAConfig = CAPACITY, sweeps: int = 0):
+def sample_data(rng, num_active, num_dims, obs_dim, num_data, noise_std=0.3, separation=3.0):
+    """NumPy draw from a GCMFA with random parameters (no JAX: no per-shape eager compiles)."""
+    means = separation * rng.normal(size=(num_active, obs_dim))
+    loadings = np.linalg.qr(rng.normal(size=(num_active, obs_dim, num_dims)))[0]
+    s = rng.integers(0, num_active, size=num_data)
+    z = rng.normal(size=(num_data, num_dims))
+    x = means[s] + np.einsum("nij,nj->ni", loadings[s], z)
+    return x + noise_std * rng.normal(size=x.shape)
+
+
+def make_problem(
+    seed: int,
+    num_active: int,
+    num_dims: int,
+    *,
+    noise_prior: bool = True,
+    num_data: int = NUM_DATA,
+    config: GCMFAConfig = CAPACITY,
+    sweeps: int = 0,
+):
     """Data from a known GCMFA with ``num_active`` components and ``num_dims`` latent dimensions,
     the default prior, and a CAVI state at capacity ``config`` with those masks (float64).
 
     The initial local factors are random (responsibilities from a Dirichlet, latent means from
     N(0, I)), so the state is far from a fixed point and every update moves F.
     """
-    key = jax.random.PRNGKey(seed)
-    k1, k2 = jax.random.split(key)
-    true = random_params(k1, GCMFAConfig(num_active, num_dims, config.obs_dim),
-                         separation=3.0, noise_std=0.3, dtype=jnp.float64)
-    x, _, _ = sample_gcmfa(k2, true, num_data)
+    rng = np.random.default_rng(seed)
+    x = jnp.asarray(sample_data(rng, num_active, num_dims, config.obs_dim, num_data))
     prior = default_prior(x, config.latent_dim, dtype=jnp.float64)
     if not noise_prior:
         prior = prior._replace(noise_precision=None)
-    rng = np.random.default_rng(seed)
     active = np.arange(config.num_components) < num_active
     active_dims = np.arange(config.latent_dim) < num_dims
     resp = np.zeros((num_data, config.num_components))
     resp[:, active] = rng.dirichlet(np.ones(num_active), size=num_data)
     latent_mean = rng.normal(size=(num_data, config.latent_dim)) * active_dims
-    state = cavi.init_state(x, config, prior, resp, latent_mean, active=active,
-                            active_dims=active_dims, dtype=jnp.float64)
+    state = cavi.init_state(
+        x,
+        config,
+        prior,
+        resp,
+        latent_mean,
+        active=active,
+        active_dims=active_dims,
+        dtype=jnp.float64,
+    )
     for _ in range(sweeps):
         state, _ = cavi.cavi_step(state, x, prior, config)
     return x, prior, state
@@ -71,17 +92,20 @@ def compact(posterior: Posterior, local: LocalPosterior) -> tuple[Posterior, Loc
     post = Posterior(
         weights=QDirichlet(posterior.weights.concentration[a]),
         ard_precision=gamma(posterior.ard_precision),
-        loadings=QRowGaussian(posterior.loadings.mean[a][:, :, am],
-                              posterior.loadings.cov[a][:, :, am][:, :, :, am]),
-        centres=QGaussian(posterior.centres.mean[a][:, dm],
-                          posterior.centres.cov[a][:, dm][:, :, dm]),
+        loadings=QRowGaussian(
+            posterior.loadings.mean[a][:, :, am], posterior.loadings.cov[a][:, :, am][:, :, :, am]
+        ),
+        centres=QGaussian(
+            posterior.centres.mean[a][:, dm], posterior.centres.cov[a][:, dm][:, :, dm]
+        ),
         latent_precision=gamma(posterior.latent_precision),
         noise_precision=noise,
         active=jnp.ones(int(a.sum()), bool),
         active_dims=jnp.ones(int(dm.sum()), bool),
     )
-    loc = LocalPosterior(local.resp[:, a], local.latent_mean[:, dm],
-                         local.latent_cov[:, dm][:, :, dm])
+    loc = LocalPosterior(
+        local.resp[:, a], local.latent_mean[:, dm], local.latent_cov[:, dm][:, :, dm]
+    )
     return post, loc
 
 
@@ -89,20 +113,25 @@ def q_distributions(posterior: Posterior, local: LocalPosterior) -> dict:
     """NumPyro distributions of every factor of a compact (all-active) posterior."""
     out = {
         "weights": dist.Dirichlet(posterior.weights.concentration),
-        "ard_precision": dist.Gamma(posterior.ard_precision.shape,
-                                    posterior.ard_precision.rate).to_event(2),
-        "rows": dist.MultivariateNormal(posterior.loadings.mean,
-                                        posterior.loadings.cov).to_event(2),
-        "centres": dist.MultivariateNormal(posterior.centres.mean,
-                                           posterior.centres.cov).to_event(1),
-        "latent_precision": dist.Gamma(posterior.latent_precision.shape,
-                                       posterior.latent_precision.rate).to_event(2),
+        "ard_precision": dist.Gamma(
+            posterior.ard_precision.shape, posterior.ard_precision.rate
+        ).to_event(2),
+        "rows": dist.MultivariateNormal(posterior.loadings.mean, posterior.loadings.cov).to_event(
+            2
+        ),
+        "centres": dist.MultivariateNormal(posterior.centres.mean, posterior.centres.cov).to_event(
+            1
+        ),
+        "latent_precision": dist.Gamma(
+            posterior.latent_precision.shape, posterior.latent_precision.rate
+        ).to_event(2),
         "assignment": dist.Categorical(probs=local.resp).to_event(1),
         "latent": dist.MultivariateNormal(local.latent_mean, local.latent_cov).to_event(1),
     }
     if not isinstance(posterior.noise_precision, QPoint):
-        out["noise_precision"] = dist.Gamma(posterior.noise_precision.shape,
-                                            posterior.noise_precision.rate).to_event(1)
+        out["noise_precision"] = dist.Gamma(
+            posterior.noise_precision.shape, posterior.noise_precision.rate
+        ).to_event(1)
     return out
 
 

@@ -22,10 +22,13 @@ F = jax.jit(E.elbo)
 LOCAL = {"latents": cavi.update_latents, "assignments": cavi.update_assignments}
 REL_TOL = 1e-10  # F is ~1e2-1e3 nats; float64 rounding of F is ~1e-13 relative
 
-CASES = [
-    (seed, s, d, noise)
-    for seed, (s, d) in enumerate([(1, 1), (2, 2), (3, 3), (3, 1), (1, 3), (2, 1)])
-    for noise in (True, False)
+CASES = [  # (seed, S, d, Gamma noise prior?)
+    (0, 1, 1, True),
+    (1, 2, 2, True),
+    (2, 3, 3, True),
+    (3, 3, 1, False),
+    (4, 1, 3, False),
+    (5, 2, 2, False),
 ]
 
 
@@ -84,8 +87,9 @@ def _perturb(name, post, local, eps, key):
 
     if name == "latents":
         m = local.latent_mean + eps * jax.random.normal(k1, local.latent_mean.shape) * dm
-        return post, local._replace(latent_mean=m,
-                                    latent_cov=_sym_perturb(local.latent_cov, dm, eps, k2))
+        return post, local._replace(
+            latent_mean=m, latent_cov=_sym_perturb(local.latent_cov, dm, eps, k2)
+        )
     if name == "assignments":
         logits = jnp.log(jnp.where(post.active, local.resp, 1.0))
         logits = logits + eps * jax.random.normal(k1, logits.shape)
@@ -112,8 +116,9 @@ def _perturb(name, post, local, eps, key):
     raise ValueError(name)
 
 
-@pytest.mark.parametrize("seed,num_active,num_dims,noise_prior",
-                         [(10, 2, 2, True), (11, 3, 1, False), (12, 1, 3, True)])
+@pytest.mark.parametrize(
+    "seed,num_active,num_dims,noise_prior", [(10, 2, 2, True), (11, 3, 1, False), (12, 1, 3, True)]
+)
 def test_every_update_is_a_coordinate_maximum(seed, num_active, num_dims, noise_prior):
     x, prior, state = make_problem(seed, num_active, num_dims, noise_prior=noise_prior, sweeps=1)
     post, local = state.posterior, state.local

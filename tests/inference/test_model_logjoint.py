@@ -42,16 +42,17 @@ def _hand_log_joint(p, x, prior, with_noise_prior):
     lp += gam(p["ard_precision"], float(prior.ard.shape), scale=1 / float(prior.ard.rate)).sum()
     rho = p["ard_precision"][:, None, :]
     lp += stats.norm.logpdf(p["loadings"], 0.0, 1.0 / np.sqrt(rho)).sum()
-    lp += stats.norm.logpdf(p["means"], np.asarray(prior.means.mean),
-                            1.0 / np.sqrt(np.asarray(prior.means.precision))).sum()
-    lp += stats.norm.logpdf(p["centres"], float(prior.centres.mean),
-                            1.0 / np.sqrt(float(prior.centres.precision))).sum()
+    lp += stats.norm.logpdf(
+        p["means"], np.asarray(prior.means.mean), 1.0 / np.sqrt(np.asarray(prior.means.precision))
+    ).sum()
+    lp += stats.norm.logpdf(
+        p["centres"], float(prior.centres.mean), 1.0 / np.sqrt(float(prior.centres.precision))
+    ).sum()
     lt = prior.latent_precision
     lp += gam(p["latent_precision"], float(lt.shape), scale=1 / float(lt.rate)).sum()
     if with_noise_prior:
         nz = prior.noise_precision
-        lp += gam(p["noise_precision"], np.asarray(nz.shape),
-                  scale=1 / np.asarray(nz.rate)).sum()
+        lp += gam(p["noise_precision"], np.asarray(nz.shape), scale=1 / np.asarray(nz.rate)).sum()
     s = p["assignment"]
     lp += np.log(p["weights"][s]).sum()
     kappa = p["centres"][s]

@@ -25,7 +25,9 @@ def test_known_offset_gives_that_offset():
     direction = np.array([3.0, -4.0, 12.0]) / 13.0
     err = sequence_error(m + 25.0 * direction, m)
     np.testing.assert_allclose(err.per_frame_mm, 25.0, rtol=1e-12)
-    np.testing.assert_allclose(err.mean_mm, 25.0) and np.testing.assert_allclose(err.sd_mm, 0, atol=1e-9)
+    np.testing.assert_allclose(err.mean_mm, 25.0) and np.testing.assert_allclose(
+        err.sd_mm, 0, atol=1e-9
+    )
     # a per-frame offset growing with t: mean and (population) sd of 0, 10, ..., 60
     ramp = m + (10.0 * np.arange(7))[:, None, None] * direction
     e2 = sequence_error(ramp, m)
@@ -67,8 +69,14 @@ def test_evaluate_cli_json(tmp_path, capsys):
     m = _markers(5)
     seq = tmp_path / "seq"
     seq.mkdir()
-    np.savez(seq / "groundtruth.npz", markers=m, marker_names=np.array(["m"] * 15),
-             pose=np.zeros((5, 36)), heading=np.zeros(5), pelvis=np.zeros((5, 3)))
+    np.savez(
+        seq / "groundtruth.npz",
+        markers=m,
+        marker_names=np.array(["m"] * 15),
+        pose=np.zeros((5, 36)),
+        heading=np.zeros(5),
+        pelvis=np.zeros((5, 3)),
+    )
     res = tmp_path / "r.npz"
     np.savez(res, markers=m + [0.0, 7.0, 0.0])
     assert main(["evaluate", str(res), str(seq), "--json"]) == 0

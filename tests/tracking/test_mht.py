@@ -83,8 +83,10 @@ def clean_training_sequence(tmp_path_factory):
     return render_small(tmp_path_factory.mktemp("seq") / "walk", walk_clips()[0], num_frames=10)
 
 
+@pytest.mark.slow
 def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
-    """Stated bound: mean 15-marker error below 60 mm on 10 clean frames of a training clip,
+    """(slow: about 2 min on 2 busy cores, mostly compiling the gradient of the likelihood; the
+    CI versions are the toy tests above and test_track_cli's real sequence.) Stated bound: mean 15-marker error below 60 mm on 10 clean frames of a training clip,
     started at the true state (a per-frame bound of 100 mm)."""
     from tracker_fixtures import walk_model, walk_prior
 
@@ -93,8 +95,14 @@ def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
     from gcmfa.tracking.track import track_sequence
 
     cfg = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
-    res = track_sequence(walk_model(), clean_training_sequence, "mht", walk_prior(),
-                         init_from_groundtruth=True, mht_config=cfg)
+    res = track_sequence(
+        walk_model(),
+        clean_training_sequence,
+        "mht",
+        walk_prior(),
+        init_from_groundtruth=True,
+        mht_config=cfg,
+    )
     err = evaluate_result(res, read_groundtruth(clean_training_sequence))
     assert err.mean_mm < 60.0, err.per_frame_mm
     assert np.nanmax(err.per_frame_mm) < 100.0, err.per_frame_mm

@@ -172,4 +172,14 @@ def test_every_clip_fk_exact_and_plausible(clip_id):
     ankles = m.source_markers[:, [10, 13], 2]
     pel = np.median(m.pelvis[:, 2] - ankles.min())
     assert 0.6e3 < pel < 1.15e3, f"pelvis {pel:.0f} mm above the lowest ankle"
-    assert np.abs(np.diff(m.pose, axis=0)).max() < 1.5
+    # the conversion adds no jumps: a large step of an exp-map is a large step of the rotation
+    # itself (HDM05 has a few one-frame humerus twist flips when the elbow is straight, e.g.
+    # HDM_mm_throwBasketball_010 frame 185: rhumerus rz -86 -> -242 degrees)
+    for _, sl in S.POSE_LAYOUT:
+        if sl.stop - sl.start != 3:
+            continue
+        r = m.pose[:, sl]
+        step = np.linalg.norm(np.diff(r, axis=0), axis=1)
+        R = K.exp_map_to_matrix_np(r)
+        geo = np.linalg.norm(K.matrix_to_exp_map(np.einsum("tba,tbc->tac", R[:-1], R[1:])), axis=1)
+        assert np.all((step < 1.0) | (geo > 0.5 * step)), clip_id

@@ -38,9 +38,7 @@ def toy_problem(num_frames=30, seed=0):
     centres = np.stack([np.cos(np.arange(s) * 2.0), np.sin(np.arange(s) * 2.0)], 1) * 2
     lam = rng.normal(size=(s, dim, d))
     mu = np.einsum("sij,sj->si", lam, centres)
-    params = GCMFAParams(
-        np.ones(s) / s, mu, lam, centres, np.full((s, d), 0.5), np.full(dim, 0.01)
-    )
+    params = GCMFAParams(np.ones(s) / s, mu, lam, centres, np.full((s, d), 0.5), np.full(dim, 0.01))
     tt = np.linspace(0, 3, num_frames)
     g = np.stack([np.cos(tt) * 1.5, np.sin(tt) * 1.5], 1)
     pose = np.asarray(latent_to_data(params, jnp.asarray(g)))

@@ -21,7 +21,7 @@ if not DATA.exists():
 WALK = DATA / "cmu_bvh_daz_subset" / "07"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def walk_clips(indices=(1, 2, 3)):
     from gcmfa.tracking.poses import load_file
 
@@ -49,18 +49,22 @@ def pca_gcmfa(x: np.ndarray, num_components: int = 4, latent_dim: int = 3, seed:
         sv.append(gc.var(0) + 1e-3)
         res.append(xc - mc - (gc - kc) @ a.T)
     return GCMFAParams(
-        np.array(w), np.array(m), np.array(lam), np.array(k), np.array(sv),
+        np.array(w),
+        np.array(m),
+        np.array(lam),
+        np.array(k),
+        np.array(sv),
         np.concatenate(res).var(0) + 1e-4,
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def walk_model():
     clips = walk_clips()
     return pca_gcmfa(np.concatenate([c.pose for c in clips]))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def walk_prior():
     from gcmfa.tracking.filtering import tracking_prior_from_clips
 
@@ -79,8 +83,16 @@ def render_small(out, clip, num_frames=10, noise="none", width=200, height=150, 
     scale = np.array([width / 640.0, height / 480.0])
     cams = cams._replace(fc=cams.fc * scale[0], cc=(cams.cc + 0.5) * scale - 0.5)
     render_sequence(
-        out, clip.pose[:num_frames], clip.heading[:num_frames], clip.pelvis[:num_frames],
-        clip.skeleton, camera_names=names, cameras=cams, width=width, height=height,
-        noise=noise, seed=seed,
+        out,
+        clip.pose[:num_frames],
+        clip.heading[:num_frames],
+        clip.pelvis[:num_frames],
+        clip.skeleton,
+        camera_names=names,
+        cameras=cams,
+        width=width,
+        height=height,
+        noise=noise,
+        seed=seed,
     )
     return Path(out)

@@ -1,0 +1,37 @@
+"""Table 6 / Table 5 / Fig. 4 analogue: MHT vs APF vs GPLVM-PF on rendered held-out mocap.
+
+Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--frames T] [--actions a,b]
+Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays, and bench/results/table6.json.
+"""
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from gcmfa.experiments.table6 import format_tables, run_table6
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", default="bench/results/table6")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=None)
+    p.add_argument("--actions", default=None, help="comma list (default: all)")
+    p.add_argument("--init", default="groundtruth", choices=["groundtruth", "silhouettes"])
+    a = p.parse_args()
+    actions = a.actions.split(",") if a.actions else None
+    result = run_table6(
+        a.out, quick=a.quick, seed=a.seed, actions=actions, frames=a.frames, init=a.init
+    )
+    print(format_tables(result))
+    dest = Path("bench/results/table6.json")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if Path(a.out) / "table6.json" != dest:
+        shutil.copyfile(Path(a.out) / "table6.json", dest)
+    print(json.dumps({a_: e["targets"] for a_, e in result["actions"].items()}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,309 @@
+"""Table 6 (3D tracking error of the MHT against the APF and the GPLVM-PF), Table 5 (S and d per
+action), Fig. 4 (error against frame) and overlays like Figs. 5-9, in one run.
+
+For each action of the dataset registry (:mod:`gcmfa.tracking.datasets`; the stand-in clips are
+named in the tables):
+
+1. fit the VBGCMFA on the action's training split with model selection
+   (:func:`gcmfa.inference.selection.fit_vbgcmfa`; a subsample of the training frames, PCA
+   initialisation) and learn the tracking prior (root dynamics, per-frame pose change, training
+   poses) from the same training clips; both are written to ``models/<action>.npz`` and
+   ``models/<action>.tracking.npz``;
+2. render the first frames of the action's first held-out test clip as 3-camera silhouettes with
+   realistic background-subtraction noise (:func:`gcmfa.tracking.render.render_sequence`);
+3. track it with the MHT, the APF (5 x 500) and the GPLVM-PF (500), all with the same likelihood
+   and the same start (the first frame's true state, as the paper initialises its trackers; the
+   silhouette initialisation of ``gcmfa track`` is measured separately with ``init="silhouettes"``);
+4. evaluate with HumanEva's error (mean over 15 markers, mm) and time per frame (the median wall
+   time of the frames after the first two, so compilation is excluded).
+
+``quick`` (for ``gcmfa demo``): one action, few frames, fewer particles (the APF keeps 5 layers).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+METHODS = ("mht", "apf", "gplvm")
+LABELS = {"mht": "MHT (ours)", "apf": "APF", "gplvm": "GPLVM-PF"}
+
+
+def _settings(quick: bool) -> dict:
+    if quick:
+        return dict(
+            actions=("walk",),
+            frames=12,
+            particles=200,
+            train_frames=600,
+            max_components=8,
+            max_iter=150,
+        )
+    return dict(
+        actions=None, frames=60, particles=500, train_frames=1500, max_components=20, max_iter=300
+    )
+
+
+def _fit_action(action: str, out: Path, settings: dict, seed: int):
+    from gcmfa.inference.io import save_model
+    from gcmfa.inference.selection import fit_vbgcmfa
+    from gcmfa.tracking.datasets import load_action
+    from gcmfa.tracking.filtering import save_tracking_prior, tracking_prior_from_clips
+
+    train = load_action(action, "train")
+    rng = np.random.default_rng(seed)
+    n = train.pose.shape[0]
+    take = np.sort(rng.choice(n, size=min(n, settings["train_frames"]), replace=False))
+    tic = time.perf_counter()
+    fit = fit_vbgcmfa(
+        train.pose[take],
+        max_components=settings["max_components"],
+        max_latent_dim=5,
+        init="pca",
+        seed=seed,
+        max_iter=settings["max_iter"],
+    )
+    fit_seconds = time.perf_counter() - tic
+    model_path = out / "models" / f"{action}.npz"
+    fit.fitted.meta["data"] = {"action": action, "split": "train", "num_data": int(len(take))}
+    save_model(model_path, fit.fitted)
+    clips = [np.flatnonzero(train.clip_index == c) for c in range(len(train.clip_ids))]
+    prior = tracking_prior_from_clips(
+        [train.pose[i] for i in clips],
+        [train.pelvis[i] for i in clips],
+        [train.heading[i] for i in clips],
+    )
+    save_tracking_prior(
+        model_path.with_name(f"{action}.tracking.npz"), prior, {"action": action, "split": "train"}
+    )
+    params = fit.fitted.params
+    table5 = {
+        "num_components": int(params.num_components),
+        "latent_dim": int(params.latent_dim),
+        "train_frames": int(len(take)),
+        "train_clips": len(train.clip_ids),
+        "fit_seconds": fit_seconds,
+    }
+    return params, prior, model_path, table5
+
+
+def _render_test(action: str, out: Path, frames: int, seed: int) -> tuple[Path, str]:
+    from gcmfa.tracking.datasets import action_clips, load_clip
+    from gcmfa.tracking.render import render_sequence
+
+    clip = action_clips(action, "test")[0]
+    m = load_clip(clip.clip_id)
+    t = min(frames, m.pose.shape[0])
+    seq = out / "sequences" / action
+    render_sequence(
+        seq,
+        m.pose[:t],
+        m.heading[:t],
+        m.pelvis[:t],
+        m.skeleton,
+        noise="realistic",
+        seed=seed,
+        source=clip.clip_id,
+    )
+    return seq, clip.clip_id
+
+
+def run_table6(
+    out_dir,
+    quick: bool = True,
+    seed: int = 0,
+    actions=None,
+    frames=None,
+    init: str = "groundtruth",
+    progress: bool = True,
+) -> dict:
+    """Run the Table 6 / Table 5 / Fig. 4 experiment; write JSON, markdown and figures.
+
+    Args:
+      out_dir: output folder (``table6.json``, ``table6.md``, ``fig4_error.png``,
+        ``overlay_<action>.png``, ``models/``, ``sequences/``).
+      quick: the small version (see the module docstring).
+      seed: seed of the fit, the rendering noise and the trackers.
+      actions: override the actions (default: all of the registry, or ``walk`` when quick).
+      frames: override the number of tracked frames.
+      init: ``groundtruth`` (the first frame's true state) or ``silhouettes``.
+
+    Returns:
+      The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
+      seconds_per_frame, per_frame_mm; plus the settings.
+    """
+    from gcmfa.atomic import atomic_file
+    from gcmfa.tracking.datasets import ACTIONS, registry
+    from gcmfa.tracking.evaluate import evaluate_result
+    from gcmfa.tracking.mht import MHTConfig
+    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+    from gcmfa.tracking.track import load_observations, track_sequence
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    st = _settings(quick)
+    if actions is not None:
+        st["actions"] = tuple(actions)
+    if frames is not None:
+        st["frames"] = int(frames)
+    acts = st["actions"] or ACTIONS
+    reg = registry()
+    mht_cfg = MHTConfig() if not quick else replace(MHTConfig(), hypotheses_per_mode=32)
+    result = {
+        "settings": {
+            **st,
+            "actions": list(acts),
+            "seed": seed,
+            "init": init,
+            "noise": "realistic",
+            "quick": quick,
+        },
+        "actions": {},
+    }
+    for action in acts:
+        tic = time.perf_counter()
+        params, prior, model_path, t5 = _fit_action(action, out, st, seed)
+        seq, clip_id = _render_test(action, out, st["frames"], seed)
+        gt = read_groundtruth(seq)
+        obs = load_observations(open_sequence(seq), seed=seed)
+        entry = {"table5": t5, "test_clip": clip_id, "note": reg[action].note, "methods": {}}
+        estimates = {}
+        for method in METHODS:
+            res = track_sequence(
+                params,
+                seq,
+                method,
+                prior,
+                model_path=model_path,
+                seed=seed,
+                init_from_groundtruth=(init == "groundtruth"),
+                num_particles=st["particles"],
+                mht_config=mht_cfg,
+                observations=obs,
+            )
+            err = evaluate_result(res, gt)
+            entry["methods"][method] = {
+                "mean_mm": err.mean_mm,
+                "sd_mm": err.sd_mm,
+                "seconds_per_frame": float(res["seconds_per_frame"]),
+                "setup_seconds": float(res["setup_seconds"]),
+                "per_frame_mm": [float(e) for e in err.per_frame_mm],
+            }
+            estimates[method] = res
+            if progress:
+                print(
+                    f"{action} {method}: {err.mean_mm:.1f} ({err.sd_mm:.1f}) mm, "
+                    f"{float(res['seconds_per_frame']):.3f} s/frame",
+                    flush=True,
+                )
+        m = entry["methods"]
+        entry["targets"] = {
+            "mht_le_0.6_apf": m["mht"]["mean_mm"] <= 0.6 * m["apf"]["mean_mm"],
+            "mht_lt_gplvm": m["mht"]["mean_mm"] < m["gplvm"]["mean_mm"],
+            "mht_faster_than_apf": m["mht"]["seconds_per_frame"] < m["apf"]["seconds_per_frame"],
+            "ratio_mht_apf": m["mht"]["mean_mm"] / m["apf"]["mean_mm"],
+            "ratio_mht_gplvm": m["mht"]["mean_mm"] / m["gplvm"]["mean_mm"],
+            "speedup_vs_apf": m["apf"]["seconds_per_frame"] / m["mht"]["seconds_per_frame"],
+        }
+        entry["seconds"] = time.perf_counter() - tic
+        result["actions"][action] = entry
+        try:
+            _overlay(out / f"overlay_{action}.png", seq, estimates["mht"], gt)
+        except Exception as err:  # a figure must not lose the numbers
+            entry["overlay_error"] = str(err)
+    with atomic_file(out / "table6.json") as tmp:
+        tmp.write_text(json.dumps(result, indent=1))
+    with atomic_file(out / "table6.md") as tmp:
+        tmp.write_text(format_tables(result) + "\n")
+    _fig4(out / "fig4_error.png", result)
+    return result
+
+
+def _overlay(path, seq, res, gt):
+    import jax
+    import jax.numpy as jnp
+
+    from gcmfa.tracking.kinematics import forward_kinematics
+    from gcmfa.tracking.overlay import save_sequence_overlay
+    from gcmfa.tracking.track import sequence_skeleton
+
+    skel = sequence_skeleton(gt)
+    t = res["pose"].shape[0]
+    frames = sorted({0, t // 2, t - 1})
+    fk = jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None))
+    joints = np.asarray(
+        fk(
+            jnp.asarray(res["pose"][frames], jnp.float32),
+            jnp.asarray(res["heading"][frames], jnp.float32),
+            jnp.asarray(res["pelvis"][frames], jnp.float32),
+            skel,
+        )
+    )
+    save_sequence_overlay(path, seq, frames, estimate=joints)
+
+
+def _fig4(path, result):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gcmfa.atomic import atomic_file
+
+    acts = list(result["actions"])
+    fig, axes = plt.subplots(1, len(acts), figsize=(4 * len(acts), 3), squeeze=False)
+    for ax, a in zip(axes[0], acts, strict=True):
+        for method in METHODS:
+            e = result["actions"][a]["methods"][method]["per_frame_mm"]
+            ax.plot(e, label=LABELS[method])
+        ax.set_title(a)
+        ax.set_xlabel("frame")
+        ax.set_ylabel("mean 3D error (mm)")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def format_tables(result: dict) -> str:
+    """Table 6 and Table 5 analogues as markdown."""
+    lines = [
+        "Table 6 analogue: mean (sd) 3D error in mm over 15 markers; seconds per frame",
+        "",
+        "| action (test clip) | APF | GPLVM-PF | MHT (ours) | s/frame APF | s/frame GPLVM-PF "
+        "| s/frame MHT | MHT/APF | MHT/GPLVM |",
+        "|" + "---|" * 9,
+    ]
+    for a, e in result["actions"].items():
+        m = e["methods"]
+        cells = [f"{m[k]['mean_mm']:.1f} ({m[k]['sd_mm']:.1f})" for k in ("apf", "gplvm", "mht")]
+        secs = [f"{m[k]['seconds_per_frame']:.3f}" for k in ("apf", "gplvm", "mht")]
+        t = e["targets"]
+        lines.append(
+            f"| {a} ({e['test_clip']}) | "
+            + " | ".join(cells + secs)
+            + f" | {t['ratio_mht_apf']:.2f} | {t['ratio_mht_gplvm']:.2f} |"
+        )
+    s = result["settings"]
+    lines += [
+        "",
+        f"settings: {s['frames']} frames, realistic noise, init={s['init']}, "
+        f"particles={s['particles']}, seed={s['seed']}, quick={s['quick']}",
+        "",
+        "Table 5 analogue: components S and latent dimension d chosen per action",
+        "",
+        "| action | S | d | training frames | fit seconds | stand-in note |",
+        "|---|---|---|---|---|---|",
+    ]
+    for a, e in result["actions"].items():
+        t5 = e["table5"]
+        lines.append(
+            f"| {a} | {t5['num_components']} | {t5['latent_dim']} | "
+            f"{t5['train_frames']} | {t5['fit_seconds']:.1f} | {e['note']} |"
+        )
+    return "\n".join(lines)
