@@ -24,6 +24,7 @@ from gcmfa.experiments import scurve  # noqa: E402
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="one seed, one generator, short fits")
+    p.add_argument("--short-fits", action="store_true", help="short fits on every seed")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--generators", nargs="+", default=list(scurve.GENERATORS))
     p.add_argument("--noise-model", default="diagonal", choices=["diagonal", "isotropic"])
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
                   file=sys.stderr, flush=True)
 
     result = scurve.run(out, generators=tuple(args.generators), seeds=tuple(args.seeds),
-                        quick=args.quick, noise=0.06, noise_model=args.noise_model,
+                        quick=args.quick, short_fits=args.short_fits, noise=0.06, noise_model=args.noise_model,
                         max_components=args.max_components, max_latent_dim=args.max_latent_dim,
                         progress=progress)
     print(json.dumps({"out": str(out / "scurve.json"), "table": result["table"]}))

@@ -99,15 +99,20 @@ def align(
     if weights is None:
         weights = lle_weights(x, n_neighbors, reg)
     u = np.concatenate([resp[:, :, None] * z, resp[:, :, None]], axis=-1).reshape(n, s * (dl + 1))
-    e = u - weights @ u  # (I - W) U
+    # Local coordinates that are identically zero (pruned columns) are left out of the
+    # eigenproblem: they make B singular and admit spurious zero-cost solutions.
+    used = np.sum(u**2, axis=0) > 1e-12 * np.max(np.sum(u**2, axis=0))
+    uu = u[:, used]
+    e = uu - weights @ uu  # (I - W) U
     a = e.T @ e
-    b = u.T @ u
-    # Regularise B (components with little mass make it near-singular) and A alike.
-    jitter = 1e-9 * np.trace(b) / b.shape[0]
+    b = uu.T @ uu
+    # Regularise B (components with little mass make it near-singular).
+    jitter = 1e-7 * np.trace(b) / b.shape[0]
     b = b + jitter * np.eye(b.shape[0])
     a = 0.5 * (a + a.T)
     evals, evecs = scipy.linalg.eigh(a, b, subset_by_index=[0, latent_dim])
-    v = evecs[:, 1 : latent_dim + 1] * np.sqrt(n)  # drop the constant solution; unit variance
+    v = np.zeros((u.shape[1], latent_dim))
+    v[used] = evecs[:, 1 : latent_dim + 1] * np.sqrt(n)  # drop the constant; unit variance
     g = u @ v
     blocks = v.T.reshape(latent_dim, s, dl + 1)  # (d_out, S, d_local + 1)
     maps = np.transpose(blocks[:, :, :dl], (1, 0, 2))  # (S, d_out, d_local)
@@ -229,6 +234,12 @@ def fit_post_coordination(
     lam = np.take_along_axis(lam, order[:, None, :], axis=2)
     z = np.asarray(st.z_mean)[:, active]  # (N, S, d_max)
     z = np.take_along_axis(z, order[None], axis=2)
+    # local columns pruned by the ARD rule (variance below the noise) carry no coordinate
+    col_var = np.sum(lam**2, axis=1)  # (S, d)
+    keep = col_var > ard_threshold * result.noise_level
+    keep[:, 0] = True
+    z = z * keep[None]
+    lam = lam * keep[:, None, :]
     alignment = align(x, resp, z, d, n_neighbors=n_neighbors)
     u = np.asarray(st.dirichlet)[active]
     params = aligned_params(u / u.sum(), np.asarray(st.load_mean[..., 0])[active], lam,

@@ -74,7 +74,6 @@ from __future__ import annotations
 
 import sys
 import warnings
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -85,7 +84,6 @@ from tqdm.auto import tqdm
 
 from gcmfa.inference.elbo import (
     _prior_vectors,
-    elbo,
     elbo_terms,
     expected_log_terms,
     masked_local,
@@ -459,28 +457,33 @@ def m_step(
     return posterior
 
 
-@partial(jax.jit, static_argnames="config")
+_elbo_terms_jit = jax.jit(elbo_terms)
+
+
 def cavi_step(
     state: CAVIState, data: Array, prior: GCMFAPrior, config: GCMFAConfig
 ) -> tuple[CAVIState, CAVIInfo]:
     """One CAVI sweep (E-step then M-step, :data:`UPDATE_ORDER`) and the bound after it.
 
+    Pure and jit-able. It is a composition of three jitted stages (:func:`e_step`,
+    :func:`m_step`, the bound), not one fused jit: the stages' compiled code is shared with
+    :func:`init_state` and with callers that use the stages alone, which saves one large
+    compilation (seconds on 2 cores; DESIGN §8) for a dispatch overhead of well under 1 % of a
+    sweep (measured at N=3000, K=20). ``jax.jit(cavi_step, static_argnames="config")`` fuses it.
+
     Args:
       state: current :class:`CAVIState`.
       data: (N, D).
       prior: conjugate priors (cast to the data's dtype).
-      config: capacity K = ``num_components``, d = ``latent_dim`` (static).
+      config: capacity K = ``num_components``, d = ``latent_dim`` (used for a shape check).
     """
     _check_shapes(state.posterior, data, config)
     local = e_step(state.posterior, state.local, data, prior)
     posterior = m_step(state.posterior, local, data, prior)
-    terms = elbo_terms(posterior, local, data, prior)
+    terms = _elbo_terms_jit(posterior, local, data, prior)
     f = terms.total()
     new = CAVIState(posterior, local, f, state.step + 1)
     return new, CAVIInfo(elbo_terms=terms, delta=f - state.elbo)
-
-
-_elbo_jit = jax.jit(elbo)
 
 
 def _check_shapes(posterior: Posterior, data: Array, config: GCMFAConfig) -> None:
@@ -575,11 +578,9 @@ def init_state(
         active_dims=active_dims,
     )
     local = masked_local(local, posterior)
-    stats = sufficient_statistics(local, x, posterior)
-    for _ in range(max(num_m_steps, 1)):  # the M-step, update by update (shares their compiles)
-        for name in UPDATE_ORDER[2:]:
-            posterior = _GLOBAL_UPDATES[name](posterior, local, x, prior, stats)
-    f = _elbo_jit(posterior, local, x, prior)
+    for _ in range(max(num_m_steps, 1)):
+        posterior = m_step(posterior, local, x, prior)
+    f = _elbo_terms_jit(posterior, local, x, prior).total()
     return CAVIState(posterior, local, f, jnp.zeros((), jnp.int32))
 
 
@@ -629,7 +630,7 @@ def fit_cavi(
     prior = _cast_prior(prior, dtype)
     if isinstance(init, CAVIState):
         state = _cast_state(init, dtype)
-        state = state._replace(elbo=_elbo_jit(state.posterior, state.local, x, prior))
+        state = state._replace(elbo=_elbo_terms_jit(state.posterior, state.local, x, prior).total())
     elif isinstance(init, LocalPosterior):
         state = init_state(
             x, config, prior, init.resp, init.latent_mean, latent_cov=init.latent_cov, dtype=dtype

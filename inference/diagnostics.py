@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from functools import partial
 from typing import Any
 
 import jax
@@ -78,33 +79,63 @@ def sample_posterior(key: Array, posterior: Posterior, num_draws: int) -> dict[s
     c_cov = np.asarray(posterior.centres.cov)[act][:, dims][:, :, dims]
     a_lat = jnp.asarray(np.asarray(posterior.latent_precision.shape)[act][:, dims])
     b_lat = jnp.asarray(np.asarray(posterior.latent_precision.rate)[act][:, dims])
-    keys = jax.random.split(key, 7)
-    n = num_draws
+    noise = posterior.noise_precision
+    point_noise = isinstance(noise, QPoint)
+    if point_noise:
+        a_noise = b_noise = jnp.ones_like(jnp.asarray(noise.value))
+    else:
+        a_noise, b_noise = jnp.asarray(noise.shape), jnp.asarray(noise.rate)
+    w_chol = jnp.asarray(_chol(w_cov), w_mean.dtype)
+    c_chol = jnp.asarray(_chol(c_cov), c_mean.dtype)
+    draws = _draw(
+        key,
+        num_draws,
+        alpha,
+        a_ard,
+        b_ard,
+        w_mean,
+        w_chol,
+        c_mean,
+        c_chol,
+        a_lat,
+        b_lat,
+        a_noise,
+        b_noise,
+    )
+    if point_noise:
+        value = jnp.asarray(noise.value)
+        draws["noise_precision"] = jnp.broadcast_to(value, (num_draws,) + value.shape)
+    return {k: np.asarray(v) for k, v in draws.items()}
 
-    def gamma(k, a, b):
-        return jax.random.gamma(k, a, (n,) + a.shape, a.dtype) / b
 
-    def gauss(k, mean, cov):
-        chol = jnp.asarray(_chol(cov), mean.dtype)
+@partial(jax.jit, static_argnums=1)
+def _draw(
+    key, n, alpha, a_ard, b_ard, w_mean, w_chol, c_mean, c_chol, a_lat, b_lat, a_noise, b_noise
+):
+    """All draws in one jitted call, with one Gamma sampler for every Gamma and the Dirichlet."""
+    k_gamma, k_rows, k_centres = jax.random.split(key, 3)
+    shapes = [alpha, a_ard, a_lat, a_noise]
+    flat = jnp.concatenate([jnp.reshape(a, (-1,)) for a in shapes])
+    g = jax.random.gamma(k_gamma, flat, (n, flat.size), flat.dtype)
+    parts, start = [], 0
+    for a in shapes:
+        parts.append(jnp.reshape(g[:, start : start + a.size], (n,) + a.shape))
+        start += a.size
+
+    def gauss(k, mean, chol):
         eps = jax.random.normal(k, (n,) + mean.shape, mean.dtype)
         return mean + jnp.einsum("...ij,n...j->n...i", chol, eps)
 
-    rows = gauss(keys[2], w_mean, w_cov)
-    draws = {
-        "weights": jax.random.dirichlet(keys[0], alpha, (n,), alpha.dtype),
-        "ard_precision": gamma(keys[1], a_ard, b_ard),
+    rows = gauss(k_rows, w_mean, w_chol)
+    return {
+        "weights": parts[0] / parts[0].sum(-1, keepdims=True),
+        "ard_precision": parts[1] / b_ard,
         "loadings": rows[..., :-1],
         "means": rows[..., -1],
-        "centres": gauss(keys[3], c_mean, c_cov),
-        "latent_precision": gamma(keys[4], a_lat, b_lat),
+        "centres": gauss(k_centres, c_mean, c_chol),
+        "latent_precision": parts[2] / b_lat,
+        "noise_precision": parts[3] / b_noise,
     }
-    noise = posterior.noise_precision
-    if isinstance(noise, QPoint):
-        value = jnp.asarray(noise.value)
-        draws["noise_precision"] = jnp.broadcast_to(value, (n,) + value.shape)
-    else:
-        draws["noise_precision"] = gamma(keys[5], jnp.asarray(noise.shape), jnp.asarray(noise.rate))
-    return {k: np.asarray(v) for k, v in draws.items()}
 
 
 def _chol(cov: np.ndarray) -> np.ndarray:
@@ -250,7 +281,9 @@ def to_inference_data(
             dims[name] = ["selection_step"]
         coords["selection_step"] = np.arange(len(records))
 
-    return az.from_dict(posterior=posterior, coords=coords, dims=dims, attrs=attrs, **kwargs)
+    idata = az.from_dict(posterior=posterior, coords=coords, dims=dims, **kwargs)
+    idata.posterior.attrs.update(attrs)
+    return idata
 
 
 def summary(idata, var_names: list[str] | None = None, **kwargs):

@@ -255,17 +255,20 @@ def default_rig(
 
     All look at ``target`` (the area's centre at 1 m height), 640 x 480 pixels, focal ``focal``
     pixels (a 56 degree horizontal field of view), zero skew, the principal point slightly off
-    the image centre and a mild barrel distortion, like real calibrations.
+    the image centre and a mild barrel distortion, like real calibrations. Another image size
+    gives the same views (focal length and principal point scaled with the width/height).
 
     Returns:
       (names, cameras): names ["C1", "C2", "C3"] and the stacked :class:`Camera` (3, ...).
     """
     names, cams = [], []
+    sx, sy = width / DEFAULT_WIDTH, height / DEFAULT_HEIGHT
     for i, (name, az, dist, h) in enumerate(DEFAULT_RIG_LAYOUT):
         a = np.deg2rad(az)
         centre = np.array([dist * np.cos(a), dist * np.sin(a), h])
         R, T = look_at(centre, target)
-        cc = (width / 2.0 - 0.5 + 3.0 * (i - 1), height / 2.0 - 0.5 - 2.0 * (i - 1))
-        cams.append(make_camera((focal, focal * 1.002), cc, 0.0, kc, R, T, dtype))
+        cc = (width / 2.0 - 0.5 + 3.0 * (i - 1) * sx, height / 2.0 - 0.5 - 2.0 * (i - 1) * sy)
+        f = focal * sx
+        cams.append(make_camera((f, f * 1.002), cc, 0.0, kc, R, T, dtype))
         names.append(name)
     return names, stack_cameras(cams)

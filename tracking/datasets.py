@@ -12,8 +12,8 @@ add cross-subject tests):
 * walk: train CMU 07_01-07_10, 08_01-08_09; test 07_11, 07_12, 08_10, 08_11 (same subjects) and
   02_01, 02_02, 05_01, 06_01, 10_04, 12_01-12_03 (other subjects), 143_32 (extra).
 * jog: train HDM05 jogging (bd..mm) and CMU runs 09_01-09_09; test HDM05 tr, 09_11, 02_03,
-  143_01 (extra). The issue also names 09_10, but its Daz BVH is corrupt (pelvis at 0-0.2 m
-  height, legs splayed); it is kept in the data folder and left out of the registry.
+  143_01 (extra). The issue also names 09_10, but its Daz BVH is corrupt (legs splayed
+  sideways, ankles about 1.8 m apart); it is kept in the data folder, out of the registry.
 * box: train CMU 02_05 frames 0-1299 (120 Hz numbering); test 02_05 frames 1300-1853 and 143_23.
 * throw_catch: train HDM05 throwBasketball; test HDM05 tr and CMU 143_20 (catch and throw).
 * gesture: train HDM05 rotateArmsBothBackward1Reps and grabHighR; test tr and CMU 143_25.
@@ -166,8 +166,8 @@ def _registry(root: str) -> dict[str, ActionSpec]:
             jog_test,
             "HDM05 jogging in a left circle (like HumanEva's jog) and CMU runs 09_*; test: HDM05 "
             "actor tr, CMU 09_11, 02_03 (subject 02) and 143_01 (extra). CMU 09_10 is left out: "
-            "its Daz BVH is corrupt (pelvis 0-0.2 m above the floor, legs splayed sideways, "
-            "shins twisted by 175 degrees).",
+            "its Daz BVH is corrupt (legs splayed sideways, ankles about 1.8 m apart, thighs "
+            "raised 120 degrees, shins twisted by 175 degrees).",
         ),  # fmt: skip
         "throw_catch": ActionSpec(
             "throw_catch",
@@ -263,6 +263,46 @@ def _asf(path: str) -> asfamc.ASFSkeleton:
     return asfamc.read_asf(path)
 
 
+def _native_frames(spec: ClipSpec, root: Path) -> tuple[int, float]:
+    """(frames kept by the converter at the native rate, native fps), from a cheap scan."""
+    path = root / spec.path
+    if not path.exists():
+        raise InputError(f"{path}: missing data file (set GCMFA_DATA to the data folder)")
+    if spec.source.startswith("bvh"):
+        with open(path, encoding="latin-1") as fh:
+            head = fh.read(1 << 16)
+            while "Frame Time" not in head:
+                chunk = fh.read(1 << 16)
+                if not chunk:
+                    raise InputError(f"{path}: no 'Frame Time:' header")
+                head += chunk
+        motion = head[head.index("MOTION") :].split("\n")
+        n = int(motion[1].split(":")[1])
+        fps = 1.0 / float(motion[2].split(":")[1])
+        n -= poses.BVH_SKIP_FRAMES[spec.source]
+    elif spec.source == "asf_amc":
+        text = path.read_text(encoding="latin-1")
+        n = sum(1 for ln in text.splitlines() if ln.strip().isdigit())
+        fps = 120.0
+        if spec.frames is not None:
+            a, b = spec.frames
+            n = len(range(n)[a:b])
+    else:
+        dm = deepmimic.read_deepmimic(path)
+        n, fps = dm.num_frames, dm.fps
+    return n, round(fps, 2)
+
+
+def clip_num_frames(clip_id: str, target_fps: float | None = TARGET_FPS) -> int:
+    """Number of frames :func:`load_clip` returns, from a cheap scan of the file (no conversion)."""
+    spec = all_clips().get(clip_id)
+    if spec is None:
+        raise InputError(f"{clip_id}: unknown clip id (see `gcmfa data list`)")
+    n, fps = _native_frames(spec, data_root())
+    k = 1 if target_fps is None else max(1, int(round(fps / target_fps)))
+    return len(range(n)[::k])
+
+
 def load_clip(clip_id: str, target_fps: float | None = TARGET_FPS) -> poses.Motion:
     """Load one clip on the shared skeleton (cached; arrays are read-only).
 
@@ -355,6 +395,7 @@ __all__ = [
     "all_clips",
     "data_root",
     "load_action",
+    "clip_num_frames",
     "load_clip",
     "motions_to_data",
     "registry",

@@ -163,7 +163,7 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def exp_map_continuity(r: np.ndarray, axis: int = 0) -> np.ndarray:
+def exp_map_continuity(r: np.ndarray, axis: int = 0, max_step: float = 0.5) -> np.ndarray:
     """Remove 2 pi jumps from a sequence of exp-maps (Grassia 1998), numpy, vectorised.
 
     A frame's vector v and ``v (1 - 2 pi / |v|)`` are the same rotation. The sequence is made
@@ -176,16 +176,37 @@ def exp_map_continuity(r: np.ndarray, axis: int = 0) -> np.ndarray:
 
     Args:
       r: (T, ..., 3) exp-maps, frames along ``axis``.
+      max_step: a frame whose rotation differs from the previous one's by more than this
+        (radians) is a jump in the data itself; the sequence restarts there at |r| <= pi.
 
     Returns:
       Array of the same shape.
     """
     r = np.moveaxis(np.asarray(r, dtype=np.float64), axis, 0)
     q = exp_map_to_quaternion(r)
-    q = np.where(q[:1, ..., :1] < 0, -q, q) if q.shape[0] else q
+    if q.shape[0] == 0:
+        return np.moveaxis(r, 0, axis)
     dots = np.sum(q[1:] * q[:-1], axis=-1)
-    signs = np.concatenate([np.ones_like(dots[:1]), np.where(dots < 0, -1.0, 1.0)], axis=0)
-    q = q * np.cumprod(signs, axis=0)[..., None]
+    d = np.where(dots < 0, -1.0, 1.0)
+    # a jump of the rotation itself (a glitch in the data, not a 2 pi wrap of the chart) resets
+    # to the canonical |r| <= pi representation instead of carrying the flip along
+    reset = np.abs(dots) < np.cos(0.5 * max_step)
+    d = np.where(reset, 1.0, d)
+    c = np.cumprod(np.concatenate([np.ones_like(d[:1]), d], axis=0), axis=0)
+    start = np.concatenate([np.ones_like(reset[:1]), reset], axis=0)  # segment starts
+    group = np.cumsum(start, axis=0) - 1
+    canon = np.where(q[..., 0] < 0, -1.0, 1.0)
+    # per segment: the factor that makes its first frame canonical
+    base = np.where(start, canon / c, 0.0)
+    flat_base = np.zeros((int(group.max()) + 1,) + base.shape[1:])
+    np.put_along_axis(flat_base, np.where(start, group, 0), base, axis=0) if False else None
+    factor = np.empty_like(c)
+    for g in range(int(group.max()) + 1):  # few segments: one per glitch
+        sel = group == g
+        first = np.argmax(sel, axis=0)
+        f = np.take_along_axis(base, first[None], axis=0)[0]
+        factor = np.where(sel, f[None], factor)
+    q = q * (c * factor)[..., None]
     w = q[..., 0]
     v = q[..., 1:]
     s = np.linalg.norm(v, axis=-1)

@@ -152,12 +152,13 @@ def build_tracker(
     *,
     num_particles=None,
     mht_config=None,
-    gplvm_points=400,
+    gplvm_points=300,
+    gplvm_iters=150,
 ):
     """Construct the tracker of ``method`` (``mht``, ``apf`` or ``gplvm``).
 
-    The GPLVM (latent dimension d of the GCMFA) is fitted on the first ``gplvm_points`` stored
-    training poses, or loaded from ``MODEL.gplvm.npz`` when that matches.
+    The GPLVM (latent dimension d of the GCMFA) is fitted on about ``gplvm_points`` of the stored
+    training poses (every k-th, so all clips are represented), or loaded from ``MODEL.gplvm.npz`` when that matches.
     """
     if method == "mht":
         from gcmfa.tracking.mht import MHTConfig, MultipleHypothesisTracker
@@ -176,18 +177,21 @@ def build_tracker(
         from gcmfa.tracking.gplvm import fit_gplvm, fit_or_load_gplvm
         from gcmfa.tracking.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
 
-        poses = np.asarray(prior.poses)[:gplvm_points]
+        every = max(1, int(np.ceil(len(prior.poses) / gplvm_points)))  # spread over all clips
+        poses = np.asarray(prior.poses)[::every]
         d = int(params.latent_dim)
         if model_path is not None:
-            gp = fit_or_load_gplvm(gplvm_cache_path(model_path), poses, d)
+            gp = fit_or_load_gplvm(gplvm_cache_path(model_path), poses, d, max_iter=gplvm_iters)
         else:
-            gp = fit_gplvm(poses, d)
+            gp = fit_gplvm(poses, d, max_iter=gplvm_iters)
         cfg = (
             GPLVMPFConfig()
             if num_particles is None
             else replace(GPLVMPFConfig(), num_particles=num_particles)
         )
-        sub = prior._replace(poses=poses, clip_ids=np.asarray(prior.clip_ids)[:gplvm_points])
+        sub = prior._replace(
+            poses=poses, clip_ids=np.asarray(prior.clip_ids)[::every], stride=prior.stride * every
+        )
         return GPLVMParticleFilter(log_lik, gp, sub, cameras, cfg)
     raise InputError(f"--method: unknown tracker {method!r}; choose one of {', '.join(METHODS)}")
 

@@ -56,8 +56,8 @@ def run_list(args: argparse.Namespace) -> int:
         for split in ("train", "test"):
             clips = []
             for c in getattr(spec, split):
-                m = datasets.load_clip(c.clip_id)
-                clips.append({"clip": c.clip_id, "frames": m.num_frames, "source": c.source,
+                frames = datasets.clip_num_frames(c.clip_id)
+                clips.append({"clip": c.clip_id, "frames": frames, "source": c.source,
                               "subject": c.subject, "description": c.description})  # fmt: skip
             entry[split] = {"clips": clips, "frames": sum(c["frames"] for c in clips)}
         out["actions"][name] = entry

@@ -150,12 +150,7 @@ def run(args) -> int:
             raise InputError("--cameras: two calibration files have the same name")
         cameras = stack_cameras([read_cal(f) for f in args.cameras])
     else:
-        names, cameras = default_rig()
-        if (args.width, args.height) != (640, 480):  # the same views at another resolution
-            scale = np.array([args.width / 640.0, args.height / 480.0])
-            cameras = cameras._replace(
-                fc=cameras.fc * scale[0], cc=(cameras.cc + 0.5) * scale - 0.5
-            )
+        names, cameras = default_rig(args.width, args.height)  # same views at any size
     meta = render_sequence(
         args.out,
         np.asarray(motion.pose)[start:stop],

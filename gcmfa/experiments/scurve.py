@@ -128,8 +128,12 @@ def fit_method(method: str, x: np.ndarray, *, seed: int, quick: bool = False,
         opts.update(max_iter=150, tol=1e-5, max_failures=4)
     opts.update(kwargs)
     if method == "vbgcmfa":
+        # split proposals restart q(g) from the LLE coordinates (measured better on the S-curve
+        # than continuing from the converged, partly folded q(g) of the parent model)
+        opts.setdefault("latent_source", "initial")
         return fit_vbgcmfa(x, init="lle", **opts)
     if method == "post-coordination":
+        opts.pop("latent_source", None)
         return fit_post_coordination(x, **opts)
     raise ValueError(f"unknown method {method!r}")
 
@@ -295,16 +299,19 @@ def run(
     quick: bool = False,
     methods=METHODS,
     progress=None,
+    short_fits: bool = False,
     **kwargs,
 ) -> dict:
     """Run the experiment; write ``scurve.json`` and ``scurve_<generator>.png`` into ``out_dir``.
 
-    ``quick`` (the demo): one seed, one generator, shorter fits.
+    ``quick`` (the demo): one seed, one generator, shorter fits. ``short_fits``: shorter fits
+    (150 sweeps per re-convergence, tol 1e-5, 4 failed splits) on all the seeds and generators.
     """
     from gcmfa.atomic import atomic_file
 
     if quick:
         generators, seeds = generators[:1], seeds[:1]
+    quick = quick or short_fits
     runs, figures = [], {}
     for gen in generators:
         for seed in seeds:

@@ -44,7 +44,12 @@ def _settings(quick: bool) -> dict:
             max_iter=150,
         )
     return dict(
-        actions=None, frames=60, particles=500, train_frames=1500, max_components=20, max_iter=300
+        actions=None,
+        frames=60,
+        particles=500,
+        train_frames=1000,
+        max_components=12,
+        max_iter=200,
     )
 
 

@@ -27,6 +27,7 @@ from gcmfa.models.gcmfa import gcmfa_model  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
 
 NUM_SAMPLES = 4000
+TERMS = jax.jit(E.elbo_terms)
 
 
 @pytest.fixture(scope="module", params=[True, False], ids=["gamma-noise", "ml2-noise"])
@@ -43,8 +44,8 @@ def problem(request):
 def test_masked_bound_equals_compact_bound(problem):
     x, prior, state = problem
     post, loc = compact(state.posterior, state.local)
-    full = E.elbo_terms(state.posterior, state.local, x, prior)
-    small = E.elbo_terms(post, loc, x, prior)
+    full = TERMS(state.posterior, state.local, x, prior)
+    small = TERMS(post, loc, x, prior)
     for name, a, b in zip(full._fields, full, small, strict=True):
         np.testing.assert_allclose(float(a), float(b), rtol=1e-12, atol=1e-10, err_msg=name)
 
@@ -52,7 +53,7 @@ def test_masked_bound_equals_compact_bound(problem):
 def test_bound_equals_monte_carlo_elbo_of_the_numpyro_model(problem):
     x, prior, state = problem
     post, loc = compact(state.posterior, state.local)
-    f = float(E.elbo(post, loc, x, prior))
+    f = float(TERMS(post, loc, x, prior).total())
     config = GCMFAConfig(2, 2, x.shape[1])
 
     def one(key):
@@ -93,7 +94,7 @@ def test_local_part_matches_quadrature_at_fixed_parameters(problem):
     x, prior, state = problem
     post = _point_posterior(state)
     local = state.local
-    loglik, latent_ll = E.expected_log_terms(post, local, x)
+    loglik, latent_ll = jax.jit(E.expected_log_terms)(post, local, x)
     log_w = jnp.log(post.weights.concentration / jnp.sum(post.weights.concentration[:2]))
     r = np.asarray(local.resp)
     d_act = 2
@@ -132,8 +133,8 @@ def test_local_part_matches_quadrature_at_fixed_parameters(problem):
 
 def test_component_shares_add_up_to_the_local_bound(problem):
     x, prior, state = problem
-    shares = np.asarray(E.component_shares(state.posterior, state.local, x, prior))
-    terms = E.elbo_terms(state.posterior, state.local, x, prior)
+    shares = np.asarray(jax.jit(E.component_shares)(state.posterior, state.local, x, prior))
+    terms = TERMS(state.posterior, state.local, x, prior)
     local = (
         terms.expected_loglik
         + terms.latent_loglik

@@ -130,8 +130,19 @@ def _identifiable(posterior):
 def _s1_agreement(num_data, num_steps):
     x, config, prior = _problem(1, 2, 4, num_data, seed=3, noise_std=0.3)
     state, _ = _fit_cavi(x, config, prior, max_iter=300)
+
+    def lr(step):  # Adam step size decaying 0.03 -> 0.001 over the run (less Adam noise at the end)
+        return 0.03 * (1.0 / 30.0) ** (step / num_steps)
+
     params, _, _ = svi.fit_svi(
-        jax.random.PRNGKey(4), x, config, prior, num_steps=num_steps, lr=0.02
+        jax.random.PRNGKey(4),
+        x,
+        config,
+        prior,
+        num_steps=num_steps,
+        lr=lr,
+        num_particles=2,
+        chunk_size=500,
     )
     cov_c, mean_c, prec_c = _identifiable(state.posterior)
     cov_s, mean_s, prec_s = _identifiable(svi.svi_params_to_posterior(params))
@@ -146,21 +157,22 @@ def _s1_agreement(num_data, num_steps):
 
 
 def test_s1_svi_from_scratch_matches_cavi():
-    # Tolerances: covariance within 10 % (Frobenius, relative), mean within 0.05 data sd,
-    # E[noise precision] within 35 % (log ratio < 0.3): SVI's Adam noise at lr 0.02 with one
-    # particle, after a few hundred steps.
-    cov_err, mean_err, prec_err = _s1_agreement(num_data=100, num_steps=600)
-    assert cov_err < 0.10
-    assert mean_err < 0.05
-    assert prec_err < 0.3
+    # Tolerances: the data covariance Lambda Sigma Lambda^T + Psi within 3 % (relative Frobenius),
+    # the mean within 0.02 data sd, E[noise precision] per dimension within a factor exp(0.4):
+    # the split of variance between loadings and noise is weakly determined at N = 100 and is the
+    # slowest direction for SVI. (5000 steps cost seconds; the compilation dominates.)
+    cov_err, mean_err, prec_err = _s1_agreement(num_data=100, num_steps=5000)
+    assert cov_err < 0.03
+    assert mean_err < 0.02
+    assert prec_err < 0.4
 
 
 @pytest.mark.slow
 def test_s1_svi_from_scratch_matches_cavi_long():
-    cov_err, mean_err, prec_err = _s1_agreement(num_data=400, num_steps=4000)
-    assert cov_err < 0.05
-    assert mean_err < 0.02
-    assert prec_err < 0.15
+    cov_err, mean_err, prec_err = _s1_agreement(num_data=400, num_steps=20000)
+    assert cov_err < 0.02
+    assert mean_err < 0.01
+    assert prec_err < 0.2
 
 
 def test_nonconjugate_prior_svi_runs_and_cavi_refuses():

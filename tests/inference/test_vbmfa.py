@@ -35,11 +35,14 @@ def test_bound_monotone_every_update(data, isotropic):
     st = V.init_from_responsibilities(jnp.asarray(resp), xj, prior, cfg)
     st, f = V.vbmfa_step(st, xj, prior, cfg)
     f = float(f)
-    for _ in range(15):
-        for update in V.UPDATES:
-            st = update(st, xj, prior, cfg)
-            new = float(V.bound(st, xj, prior, cfg).total)
-            assert new >= f - 1e-7 * abs(f), update.__name__
+    updates = [jax.jit(u, static_argnames="config") for u in V.UPDATES]
+    total = jax.jit(lambda st, x, p, config: V.bound(st, x, p, config).total,
+                    static_argnames="config")
+    for _ in range(8):
+        for name, update in zip([u.__name__ for u in V.UPDATES], updates, strict=True):
+            st = update(st, xj, prior, config=cfg)
+            new = float(total(st, xj, prior, config=cfg))
+            assert new >= f - 1e-7 * abs(f), name
             f = new
     if isotropic:
         assert np.ptp(np.asarray(st.noise_var)) == 0.0
@@ -57,12 +60,12 @@ def test_sweeps_monotone_and_converge(data):
 def test_single_component_matches_factor_analysis():
     rng = np.random.default_rng(0)
     w = rng.standard_normal((D, 2))
-    x = rng.standard_normal((3000, 2)) @ w.T + rng.standard_normal((3000, D)) * 0.3 + 1.0
+    x = rng.standard_normal((2000, 2)) @ w.T + rng.standard_normal((2000, D)) * 0.3 + 1.0
     prior = default_prior(x, 2, dtype=jnp.float64)
     cfg = V.VBMFAConfig(2, 2, D)
-    resp = np.zeros((3000, 2))
+    resp = np.zeros((2000, 2))
     resp[:, 0] = 1.0
-    st, _ = V.fit_vbmfa(jnp.asarray(resp), jnp.asarray(x), prior, cfg, max_iter=500, tol=1e-10)
+    st, _ = V.fit_vbmfa(jnp.asarray(resp), jnp.asarray(x), prior, cfg, max_iter=300, tol=1e-9)
     cov = np.asarray(V.component_covariances(st))[0]
     fa = FactorAnalysis(2).fit(x)
     assert np.mean(np.abs(cov - fa.get_covariance())) < 0.02

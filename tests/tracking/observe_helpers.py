@@ -90,6 +90,6 @@ def scaled_rig(scale=0.5):
     """The default rig at a reduced image size (same views): (names, cameras, width, height)."""
     from gcmfa.tracking import camera as cm
 
-    names, cams = cm.default_rig()
-    cams = cams._replace(fc=cams.fc * scale, cc=(cams.cc + 0.5) * scale - 0.5)
-    return names, cams, int(cm.DEFAULT_WIDTH * scale), int(cm.DEFAULT_HEIGHT * scale)
+    w, h = int(cm.DEFAULT_WIDTH * scale), int(cm.DEFAULT_HEIGHT * scale)
+    names, cams = cm.default_rig(w, h)
+    return names, cams, w, h

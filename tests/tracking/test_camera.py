@@ -152,3 +152,13 @@ def test_default_rig_sees_the_capture_area():
     for cam in cm.unstack_cameras(cams):
         d = np.linalg.norm(cm.camera_centre(cam)[:2])
         assert 4500 < d < 6500
+
+
+def test_default_rig_same_views_at_any_size():
+    """Half the image size: every point projects to half its pixel coordinates (pixel centres)."""
+    _, full = cm.default_rig()
+    _, half = cm.default_rig(320, 240)
+    pts = jnp.asarray(np.random.default_rng(1).uniform(-1000, 1000, (50, 3)) + [0, 0, 1000])
+    a = np.asarray(cm.project_all(full, pts))
+    b = np.asarray(cm.project_all(half, pts))
+    np.testing.assert_allclose((a + 0.5) / 2 - 0.5, b, atol=1e-9)

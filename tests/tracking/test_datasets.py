@@ -58,6 +58,22 @@ def test_box_split_in_time_and_cache():
         datasets.load_action("dance", "train")
 
 
+@pytest.mark.parametrize(
+    "clip_id",
+    [
+        "cmu_asf/02_05[1300:]",
+        "cmu_daz/07_12",
+        "cmu_mb/143_23",
+        "deepmimic/punch",
+        "hdm05/HDM_tr_rotateArmsBothBackward1Reps_016",
+    ],  # fmt: skip
+)
+def test_cheap_frame_count_matches_the_loader(clip_id):
+    assert datasets.clip_num_frames(clip_id) == datasets.load_clip(clip_id).num_frames
+    n = datasets.load_clip(clip_id, target_fps=None).num_frames
+    assert datasets.clip_num_frames(clip_id, target_fps=None) == n
+
+
 def test_data_root_env_override(monkeypatch, tmp_path):
     monkeypatch.setenv("GCMFA_DATA", str(tmp_path))
     assert datasets.data_root() == tmp_path

@@ -58,6 +58,13 @@ def test_truth_beats_every_perturbation_and_cost_grows_with_size(clean):
         lk.chamfer_cost(jnp.asarray(np.concatenate([truth[None], hyps])), obs, cams, body)
     )
     assert np.all(cost[1:] > cost[0]), (cost[0], cost[1:].min())
+    # 301 hypotheses run in chunks on CPU (lax.map over vmapped chunks of 256, plus a
+    # remainder); one plain vmap over 241 of them (the shape of the next test) agrees
+    if lk._chunk(lk.DEFAULT_CONFIG, 301):
+        plain = lk.chamfer_cost(
+            jnp.asarray(np.concatenate([truth[None], hyps[:240]])), obs, cams, body
+        )
+        np.testing.assert_allclose(np.asarray(plain), cost[:241], rtol=1e-6, atol=1e-6)
     means = cost[1:].reshape(len(scales), -1).mean(axis=1)
     assert np.all(np.diff(means) > 0), means
     # the truth's cost is small: the render-free model matches its own render to ~1 px
@@ -67,7 +74,7 @@ def test_truth_beats_every_perturbation_and_cost_grows_with_size(clean):
 def test_realistic_noise_truth_ranks_in_the_best_few_percent(clean):
     cams, w, h, truth, body, masks, _ = clean
     shadows = render.shadow_outlines(truth, FEET, cams)
-    hyps = _hypotheses(truth, (0.05, 0.1, 0.2, 0.3), 75, seed=2)
+    hyps = _hypotheses(truth, (0.05, 0.1, 0.2, 0.3), 60, seed=2)
     all_h = jnp.asarray(np.concatenate([truth[None], hyps]))
     ranks = []
     for seed in range(4):

@@ -28,7 +28,19 @@ CLIPS = {
 LIMBS = ("l_upper_arm", "l_forearm", "r_upper_arm", "r_forearm", "l_thigh", "l_shin",
          "r_thigh", "r_shin")  # fmt: skip
 
-_fk = jax.jit(jax.vmap(K.forward_kinematics, in_axes=(0, 0, 0, None)))
+_fk_batch = jax.jit(jax.vmap(K.forward_kinematics, in_axes=(0, 0, 0, None)))
+_PAD = 512  # one compiled shape for all clips up to this length
+
+
+def _fk(pose, heading, pelvis, sk):
+    """Our FK over a clip, padded to a multiple of _PAD frames (fewer recompilations)."""
+    T = pose.shape[0]
+    n = -(-T // _PAD) * _PAD
+
+    def pad(a):
+        return np.concatenate([a, np.repeat(a[-1:], n - T, axis=0)], axis=0)
+
+    return np.asarray(_fk_batch(pad(pose), pad(heading), pad(pelvis), sk))[:T]
 
 
 @pytest.fixture(scope="module", params=sorted(CLIPS))
@@ -158,7 +170,9 @@ def test_reader_errors(tmp_path):
 
 def test_daz_09_10_is_corrupt_and_left_out():
     m = poses.load_file(ROOT / "cmu_bvh_daz_subset/09/09_10.bvh", target_fps=None)
-    assert np.median(m.pelvis[:, 2] - m.source_markers[:, [10, 13], 2].min()) < 500
+    # the legs are splayed sideways: ankles about 1.8 m apart (a clean run: about 0.6 m)
+    ankles = np.linalg.norm(m.source_markers[:, 10] - m.source_markers[:, 13], axis=-1)
+    assert np.median(ankles) > 1.2e3
     assert "cmu_daz/09_10" not in datasets.all_clips()
 
 

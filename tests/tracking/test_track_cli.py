@@ -52,17 +52,17 @@ def test_wrong_pose_dimension_is_refused(tmp_path, capsys):
 
 
 def test_missing_frames_are_tracked_through(walk_setup, capsys):
+    """The MHT on 6 clean frames of a *training* clip (07_01) from the true initial state, with
+    frame 2 missing in every camera: tracked through, and within the stated 80 mm mean error."""
     model, seq, root = walk_setup
-    out = root / "apf.npz"
+    out = root / "mht.npz"
     code = main(
         [
             "track",
             str(model),
             str(seq),
             "--method",
-            "apf",
-            "--particles",
-            "64",
+            "mht",
             "--init-from-groundtruth",
             "--out",
             str(out),
@@ -78,8 +78,7 @@ def test_missing_frames_are_tracked_through(walk_setup, capsys):
     assert r["pose"].shape == (6, 36) and r["pelvis"].shape == (6, 3) and r["heading"].shape == (6,)
     assert list(r["observed"]) == [True, True, False, True, True, True]
     assert float(r["seconds_per_frame"]) > 0
-    # the stated bound for 6 clean frames from the true start, even with a frame missing
-    assert summary["mean_mm"] < 150.0
+    assert summary["mean_mm"] < 80.0, summary
     assert main(["evaluate", str(out), str(seq), "--json"]) == 0
     ev = _last_json(capsys)
     assert ev["mean_mm"] == pytest.approx(summary["mean_mm"]) and len(ev["per_frame_mm"]) == 6
