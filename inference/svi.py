@@ -456,18 +456,22 @@ _RUNNER_CACHE: dict = {}
 
 
 def _runner(svi: SVI, config: GCMFAConfig, cache_key, length: int, state, data, prior):
-    """A compiled ``(state, data, prior) -> (state, elbos (length,))`` of ``length`` SVI steps."""
+    """A compiled ``(state, num_valid, data, prior) -> (state, elbos (length,))``: ``length`` SVI
+    steps of which the first ``num_valid`` count (later ones are computed and discarded, so a
+    shorter last chunk needs no second compilation)."""
     key = cache_key + (length,)
     if key not in _RUNNER_CACHE:
 
-        def run(st, data, prior):
-            def body(st, _):
-                st, loss = svi.update(st, data, config, prior)
-                return st, -loss
+        def run(st, num_valid, data, prior):
+            def body(st, i):
+                new, loss = svi.update(st, data, config, prior)
+                keep = i < num_valid
+                st = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, st)
+                return st, jnp.where(keep, -loss, jnp.nan)
 
-            return jax.lax.scan(body, st, None, length=length)
+            return jax.lax.scan(body, st, jnp.arange(length))
 
-        _RUNNER_CACHE[key] = jax.jit(run).lower(state, data, prior).compile()
+        _RUNNER_CACHE[key] = jax.jit(run).lower(state, length, data, prior).compile()
     return _RUNNER_CACHE[key]
 
 
@@ -546,9 +550,7 @@ def fit_svi(
         id(svi) if guide == "autonormal" else None,
     )
     chunk_size = max(1, min(chunk_size, num_steps))
-    num_full, tail = divmod(num_steps, chunk_size)
     run_chunk = _runner(svi, config, cache_key, chunk_size, state, data, prior)
-    run_tail = _runner(svi, config, cache_key, tail, state, data, prior) if tail else None
 
     bar = None
     if progress:
@@ -557,11 +559,14 @@ def fit_svi(
         bar = tqdm(total=num_steps, desc=f"svi[{guide}]", leave=False)
     elbos, ends = [], []
     t0 = time.perf_counter()
-    for runner, n in [(run_chunk, chunk_size)] * num_full + ([(run_tail, tail)] if tail else []):
-        state, e = runner(state, data, prior)
+    done = 0
+    while done < num_steps:
+        n = min(chunk_size, num_steps - done)
+        state, e = run_chunk(state, n, data, prior)
         e.block_until_ready()
-        elbos.append(np.asarray(e))
+        elbos.append(np.asarray(e)[:n])
         ends.append((time.perf_counter() - t0, n))
+        done += n
         if bar is not None:
             bar.update(n)
     if bar is not None:

@@ -163,7 +163,7 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def exp_map_continuity(r: np.ndarray, axis: int = 0, max_step: float = 0.5) -> np.ndarray:
+def exp_map_continuity(r: np.ndarray, axis: int = 0, max_step: float = 1.0) -> np.ndarray:
     """Remove 2 pi jumps from a sequence of exp-maps (Grassia 1998), numpy, vectorised.
 
     A frame's vector v and ``v (1 - 2 pi / |v|)`` are the same rotation. The sequence is made
@@ -198,9 +198,7 @@ def exp_map_continuity(r: np.ndarray, axis: int = 0, max_step: float = 0.5) -> n
     canon = np.where(q[..., 0] < 0, -1.0, 1.0)
     # per segment: the factor that makes its first frame canonical
     base = np.where(start, canon / c, 0.0)
-    flat_base = np.zeros((int(group.max()) + 1,) + base.shape[1:])
-    np.put_along_axis(flat_base, np.where(start, group, 0), base, axis=0) if False else None
-    factor = np.empty_like(c)
+    factor = np.ones_like(c)
     for g in range(int(group.max()) + 1):  # few segments: one per glitch
         sel = group == g
         first = np.argmax(sel, axis=0)

@@ -54,7 +54,7 @@ def register_method(name: str, fn) -> None:
     """Register a fit method ``fn(x (N, D) ndarray, options: dict) -> FitOutput``.
 
     ``options`` holds ``max_components, max_latent_dim, components, latent_dim, init, seed,
-    max_iter, tol, dtype, progress``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
+    max_iter, tol, dtype, noise, progress``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
     carries the :class:`gcmfa.inference.io.FittedModel` and the ``--json`` summary.
     """
     FIT_METHODS[name] = fn
@@ -155,6 +155,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps per re-convergence")
     p.add_argument("--tol", type=float, default=1e-6, help="relative change of F to stop")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    p.add_argument("--noise", default="diagonal", choices=["diagonal", "isotropic"],
+                   help="shared diagonal Psi (the paper) or Psi = sigma^2 I")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     p.set_defaults(func=run_fit)
 
@@ -219,6 +221,7 @@ def run_fit(args) -> int:
         max_iter=args.max_iter,
         tol=args.tol,
         dtype=jnp.float64 if args.dtype == "float64" else jnp.float32,
+        noise=args.noise,
         progress=progress,
     )
     t0 = time.perf_counter()

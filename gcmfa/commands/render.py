@@ -23,7 +23,7 @@ def add_parser(subparsers) -> None:
         description=(
             "Render silhouettes of the capsule body model posed by MOCAP in calibrated cameras, "
             "corrupt them like background subtraction, and write SEQ/meta.json, "
-            "SEQ/calibration/*.cal, SEQ/silhouettes/<camera>/%%06d.png and SEQ/groundtruth.npz."
+            "SEQ/calibration/*.cal, SEQ/silhouettes/<camera>/%06d.png and SEQ/groundtruth.npz."
         ),
     )
     p.add_argument(
@@ -38,7 +38,10 @@ def add_parser(subparsers) -> None:
         nargs="+",
         default=None,
         metavar="FILE.cal",
-        help="HumanEva .cal files (camera names = file stems); default: the 3-camera rig",
+        help=(
+            "HumanEva .cal files (camera names = file stems; give MOCAP before this option); "
+            "default: the 3-camera rig"
+        ),
     )
     p.add_argument("--width", type=int, default=640, help="image width (default 640)")
     p.add_argument("--height", type=int, default=480, help="image height (default 480)")

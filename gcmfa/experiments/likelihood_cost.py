@@ -50,6 +50,7 @@ def run(batch_sizes=(100, 500, 1000, 2500, 5000), repeats: int = 3, raster_batch
     from gcmfa.tracking.kinematics import forward_kinematics
     from gcmfa.tracking.sequence import write_sequence
 
+    load_start = os.getloadavg()[0]  # other processes on a shared machine inflate every time
     w, h = DEFAULT_WIDTH, DEFAULT_HEIGHT
     names, cams = default_rig()
     cams = type(cams)(*[jnp.asarray(f, jnp.float32) for f in cams])
@@ -138,6 +139,9 @@ def run(batch_sizes=(100, 500, 1000, 2500, 5000), repeats: int = 3, raster_batch
             "dtype": "float32",
             "devices": [str(d) for d in jax.devices()],
             "cpu_count": os.cpu_count(),
+            "load_average_1min_at_start": load_start,
+            "load_average_1min_at_end": os.getloadavg()[0],
+            "chunk_size": lk._chunk(lk.DEFAULT_CONFIG, 10**9),
         },  # fmt: skip
         "likelihood": rows,
         "baseline_raster_ms_per_hypothesis": 1e3 * t_raster,

@@ -12,7 +12,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from _cavi_testutils import make_problem  # noqa: E402
+from _cavi_testutils import CAPACITY, make_problem  # noqa: E402
 
 from gcmfa.inference import cavi  # noqa: E402
 from gcmfa.inference import elbo as E  # noqa: E402
@@ -56,7 +56,7 @@ def test_bound_never_decreases_after_any_update(seed, num_active, num_dims, nois
             f = f_new
     assert f > start + 1.0  # the sweeps did move F (the check is not vacuous)
     # cavi_step applies the same updates in the same order
-    s1, info = cavi.cavi_step(state, x, prior, cavi.GCMFAConfig(3, 3, 5))
+    s1, info = cavi.cavi_step(state, x, prior, CAPACITY)
     p1, l1 = state.posterior, state.local
     for name in cavi.UPDATE_ORDER:
         p1, l1 = _apply(name, p1, l1, x, prior)

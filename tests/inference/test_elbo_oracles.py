@@ -26,19 +26,14 @@ from gcmfa.inference.posterior import QDirichlet, QGamma, QGaussian, QRowGaussia
 from gcmfa.models.gcmfa import gcmfa_model  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
 
-NUM_SAMPLES = 4000
+NUM_SAMPLES = 8000
 TERMS = jax.jit(E.elbo_terms)
 
 
 @pytest.fixture(scope="module", params=[True, False], ids=["gamma-noise", "ml2-noise"])
 def problem(request):
-    """S = 2 of K = 3 components, d = 2 of 3 dimensions, N = 8, after 3 CAVI sweeps."""
-    x, prior, state = make_problem(3, 2, 2, noise_prior=request.param, num_data=8)
-    from gcmfa.inference import cavi
-
-    for _ in range(3):
-        state, _ = cavi.cavi_step(state, x, prior, GCMFAConfig(3, 3, 5))
-    return x, prior, state
+    """S = 2 of K = 3 components, d = 2 of 3 dimensions, N = 40, after 3 CAVI sweeps."""
+    return make_problem(3, 2, 2, noise_prior=request.param, sweeps=3)
 
 
 def test_masked_bound_equals_compact_bound(problem):

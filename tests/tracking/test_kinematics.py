@@ -56,6 +56,11 @@ def test_exp_map_continuity_removes_jumps():
     np.testing.assert_allclose(
         Rotation.from_rotvec(fixed).as_matrix(), Rotation.from_rotvec(truth).as_matrix(), atol=1e-9
     )
+    # a jump of the rotation itself (a data glitch) restarts at |r| <= pi, it is not carried
+    glitch = truth[:120].copy()
+    glitch[60:] = glitch[60:] * 0.0 + [0.0, 3.0, 0.0]
+    out = K.exp_map_continuity(K.matrix_to_exp_map(Rotation.from_rotvec(glitch).as_matrix()))
+    np.testing.assert_allclose(out[60:], glitch[60:], atol=1e-9)
     # a sequence well inside |r| < pi is left as it is
     rng = np.random.default_rng(1)
     calm = np.cumsum(rng.normal(scale=0.01, size=(200, 3)), axis=0) + [0.5, 0.2, -0.3]

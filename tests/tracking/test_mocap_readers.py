@@ -196,4 +196,11 @@ def test_every_clip_fk_exact_and_plausible(clip_id):
         step = np.linalg.norm(np.diff(r, axis=0), axis=1)
         R = K.exp_map_to_matrix_np(r)
         geo = np.linalg.norm(K.matrix_to_exp_map(np.einsum("tba,tbc->tac", R[:-1], R[1:])), axis=1)
-        assert np.all((step < 1.0) | (geo > 0.5 * step)), clip_id
+        # near |r| = 2 pi the exp-map chart itself is singular (full arm circles in HDM05
+        # rotateArms drive the shoulder there): coordinates move faster than the rotation, by
+        # up to (|r|/2) / sin(|r|/2), which exceeds 2 beyond |r| = 1.21 pi
+        singular = np.linalg.norm(r, axis=1) > 1.21 * np.pi
+        near = singular[1:] | singular[:-1]
+        # a one-frame rotation jump of >= 1 rad (HDM05 humerus twist flips) restarts the chart
+        glitch = geo >= 1.0
+        assert np.all((step < 1.0) | (geo > 0.5 * step) | near | glitch), clip_id

@@ -1,0 +1,136 @@
+"""`gcmfa fit / embed / reconstruct`: a small fit end to end, and bad inputs (exit 2, one line,
+no output file)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcmfa.cli import main
+from gcmfa.inference.io import load_model
+from gcmfa.models.synthetic import random_params, sample_gcmfa
+from gcmfa.models.types import GCMFAConfig
+
+jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(scope="module")
+def data_file(tmp_path_factory):
+    # the same shapes as the recovery test (N=450, D=10, K=d=5, float64): jit caches are shared
+    true = random_params(jax.random.PRNGKey(0), GCMFAConfig(3, 2, 10), dtype=jnp.float64)
+    x, _, _ = sample_gcmfa(jax.random.PRNGKey(1), true, 450)
+    d = tmp_path_factory.mktemp("cli")
+    path = d / "x.npy"
+    np.save(path, np.asarray(x))
+    return d, path, np.asarray(x)
+
+
+@pytest.fixture(scope="module")
+def fitted_model(data_file):
+    d, path, x = data_file
+    out = d / "model.npz"
+    return out
+
+
+def test_fit_embed_reconstruct(data_file, capsys):
+    d, path, x = data_file
+    model = d / "model.npz"
+    rc = main(["fit", str(path), "--out", str(model), "--components", "5", "--latent-dim", "5",
+               "--init", "pca", "--max-iter", "40", "--dtype", "float64", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("num_components", "latent_dim", "elbo", "elbo_trace", "iterations", "seconds",
+                "splits_tried", "splits_accepted"):
+        assert key in summary
+    assert summary["splits_tried"] == 0 and summary["iterations"] >= 1
+    assert summary["elbo"] == pytest.approx(summary["elbo_trace"][-1])
+    fitted = load_model(model)
+    assert fitted.meta["method"] == "vbgcmfa" and fitted.meta["obs_dim"] == 10
+    assert main(["embed", str(model), str(path), "--out", str(d / "g.npy"), "--json"]) == 0
+    g = np.load(d / "g.npy")
+    assert g.shape == (450, fitted.params.latent_dim)
+    assert main(["reconstruct", str(model), str(d / "g.npy"), "--out", str(d / "xr.npy")]) == 0
+    xr = np.load(d / "xr.npy")
+    assert xr.shape == x.shape
+    # the reconstruction is much closer to the data than the data's spread
+    assert np.sqrt(np.mean((xr - x) ** 2)) < 0.5 * np.sqrt(np.mean((x - x.mean(0)) ** 2))
+
+
+def test_npz_pose_layout_is_carried(data_file, capsys):
+    d, _, x = data_file
+    layout = [{"name": "root", "start": 0, "stop": 10, "kind": "expmap"}]
+    np.savez(d / "poses.npz", pose=x[:60, :4], pose_layout=np.asarray(json.dumps(layout)))
+    out = d / "pc.npz"
+    rc = main(["fit", str(d / "poses.npz"), "--out", str(out), "--method", "post-coordination",
+               "--components", "2", "--latent-dim", "1", "--max-iter", "30", "--dtype", "float64"])
+    assert rc == 0
+    fitted = load_model(out)
+    assert fitted.meta["pose_layout"] == layout
+    assert fitted.meta["method"] == "post-coordination"
+    assert fitted.params.latent_variances.shape == (2, 1, 1)
+
+
+def _bad(capsys, argv, out):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and "error" in err[0]
+    assert not out.exists()
+    return err[0]
+
+
+def test_bad_inputs(tmp_path, capsys, data_file):
+    out = tmp_path / "m.npz"
+    np.save(tmp_path / "one_d.npy", np.zeros(50))
+    _bad(capsys, ["fit", str(tmp_path / "one_d.npy"), "--out", str(out)], out)
+    x = np.random.default_rng(0).standard_normal((50, 3))
+    x[3, 1] = np.nan
+    np.save(tmp_path / "nan.npy", x)
+    assert "NaN" in _bad(capsys, ["fit", str(tmp_path / "nan.npy"), "--out", str(out)], out)
+    x[3, 1] = np.inf
+    np.savetxt(tmp_path / "inf.csv", x, delimiter=",")
+    _bad(capsys, ["fit", str(tmp_path / "inf.csv"), "--out", str(out)], out)
+    np.save(tmp_path / "few.npy", np.zeros((5, 3)))
+    assert "too few rows" in _bad(capsys, ["fit", str(tmp_path / "few.npy"), "--out", str(out)],
+                                  out)
+    (tmp_path / "junk.npy").write_bytes(b"garbage")
+    _bad(capsys, ["fit", str(tmp_path / "junk.npy"), "--out", str(out)], out)
+    np.savez(tmp_path / "nox.npz", Y=np.zeros((50, 3)))
+    _bad(capsys, ["fit", str(tmp_path / "nox.npz"), "--out", str(out)], out)
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}] * 30, dtype=object))
+    _bad(capsys, ["fit", str(tmp_path / "obj.npy"), "--out", str(out)], out)
+    _bad(capsys, ["fit", str(tmp_path / "missing.npy"), "--out", str(out)], out)
+    _bad(capsys, ["fit", str(data_file[1]), "--out", str(out), "--components", "3"], out)
+    _bad(capsys, ["fit", str(data_file[1]), "--out", str(out), "--method", "nope"], out)
+
+
+def test_bad_model_and_latents(tmp_path, capsys, data_file):
+    d, path, _ = data_file
+    out = tmp_path / "g.npy"
+    (tmp_path / "model.npz").write_bytes(b"PK\x03\x04 truncated")
+    _bad(capsys, ["embed", str(tmp_path / "model.npz"), str(path), "--out", str(out)], out)
+    # a model file from another format version
+    from gcmfa.inference.io import FittedModel, save_model
+    from gcmfa.models.types import GCMFAParams
+
+    rng = np.random.default_rng(0)
+    p = GCMFAParams(np.ones(1), rng.random((1, 10)), rng.random((1, 10, 2)), np.zeros((1, 2)),
+                    np.ones((1, 2)), np.ones(10))
+    save_model(tmp_path / "ok.npz", FittedModel(params=p))
+    with np.load(tmp_path / "ok.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(str(arrays["header"]))
+    header["format_version"] = 99
+    arrays["header"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "v99.npz", **arrays)
+    assert "format_version" in _bad(
+        capsys, ["embed", str(tmp_path / "v99.npz"), str(path), "--out", str(out)], out)
+    # wrong number of columns for the model
+    np.save(tmp_path / "x3.npy", np.zeros((30, 3)))
+    _bad(capsys, ["embed", str(tmp_path / "ok.npz"), str(tmp_path / "x3.npy"), "--out", str(out)],
+         out)
+    np.save(tmp_path / "g3.npy", np.zeros((30, 3)))
+    _bad(capsys, ["reconstruct", str(tmp_path / "ok.npz"), str(tmp_path / "g3.npy"), "--out",
+                  str(out)], out)
