@@ -64,8 +64,14 @@ def per_sweep(n: int, k: int, d: int = 5, dd: int = 28, sweeps: int = 10) -> dic
     for _ in range(sweeps):
         state, _ = cavi.cavi_step(state, x, prior, config)
     jax.block_until_ready(state.elbo)
-    return {"N": n, "K": k, "d": d, "D": dd, "seconds_per_sweep": (time.perf_counter() - t0) / sweeps,
-            "first_call_seconds": compile_s}
+    return {
+        "N": n,
+        "K": k,
+        "d": d,
+        "D": dd,
+        "seconds_per_sweep": (time.perf_counter() - t0) / sweeps,
+        "first_call_seconds": compile_s,
+    }
 
 
 def main(argv=None) -> int:
@@ -79,21 +85,31 @@ def main(argv=None) -> int:
     from gcmfa.inference.selection import fit_vbgcmfa
 
     opts = dict(max_iter=150, tol=1e-5, max_failures=4) if args.short else {}
-    result = {"machine": platform.platform(), "devices": [str(dv) for dv in jax.devices()],
-              "dtype": "float32", "short": args.short, "fits": {}}
+    result = {
+        "machine": platform.platform(),
+        "devices": [str(dv) for dv in jax.devices()],
+        "dtype": "float32",
+        "short": args.short,
+        "fits": {},
+    }
     if not args.skip_fits:
         x, _, _ = make_data("roweis", 1200, 0.06, 0)
         t0 = time.perf_counter()
         out = fit_vbgcmfa(x, max_components=16, max_latent_dim=3, init="lle", **opts)
-        result["fits"]["scurve"] = {"seconds": time.perf_counter() - t0, **{
-            k: v for k, v in out.summary.items() if k != "elbo_trace"}}
+        result["fits"]["scurve"] = {
+            "seconds": time.perf_counter() - t0,
+            **{k: v for k, v in out.summary.items() if k != "elbo_trace"},
+        }
         print("scurve", result["fits"]["scurve"], file=sys.stderr, flush=True)
         xm, source = _mocap(3000)
         t0 = time.perf_counter()
         out = fit_vbgcmfa(xm, max_components=20, max_latent_dim=8, init="pca", **opts)
-        result["fits"]["mocap"] = {"source": source, "shape": list(xm.shape),
-                                   "seconds": time.perf_counter() - t0,
-                                   **{k: v for k, v in out.summary.items() if k != "elbo_trace"}}
+        result["fits"]["mocap"] = {
+            "source": source,
+            "shape": list(xm.shape),
+            "seconds": time.perf_counter() - t0,
+            **{k: v for k, v in out.summary.items() if k != "elbo_trace"},
+        }
         print("mocap", result["fits"]["mocap"], file=sys.stderr, flush=True)
     rows = [per_sweep(n, k) for n in (1000, 3000) for k in (5, 20)]
     base = rows[0]["seconds_per_sweep"]

@@ -36,15 +36,26 @@ def main(argv=None) -> int:
 
     def progress(res):
         for m, r in res["methods"].items():
-            print(f"{res['generator']} seed {res['seed']} {m}: S={r['num_components']} "
-                  f"d={r['latent_dim']} rmse_vs_clean={[round(v, 4) for v in r['vs_clean']['rmse']]} "
-                  f"floor={[round(v, 4) for v in res['floor']['vs_clean']]} {r['seconds']:.1f}s",
-                  file=sys.stderr, flush=True)
+            print(
+                f"{res['generator']} seed {res['seed']} {m}: S={r['num_components']} "
+                f"d={r['latent_dim']} rmse_vs_clean={[round(v, 4) for v in r['vs_clean']['rmse']]} "
+                f"floor={[round(v, 4) for v in res['floor']['vs_clean']]} {r['seconds']:.1f}s",
+                file=sys.stderr,
+                flush=True,
+            )
 
-    result = scurve.run(out, generators=tuple(args.generators), seeds=tuple(args.seeds),
-                        quick=args.quick, short_fits=args.short_fits, noise=0.06, noise_model=args.noise_model,
-                        max_components=args.max_components, max_latent_dim=args.max_latent_dim,
-                        progress=progress)
+    result = scurve.run(
+        out,
+        generators=tuple(args.generators),
+        seeds=tuple(args.seeds),
+        quick=args.quick,
+        short_fits=args.short_fits,
+        noise=0.06,
+        noise_model=args.noise_model,
+        max_components=args.max_components,
+        max_latent_dim=args.max_latent_dim,
+        progress=progress,
+    )
     print(json.dumps({"out": str(out / "scurve.json"), "table": result["table"]}))
     return 0
 

@@ -212,13 +212,27 @@ def fit_post_coordination(
     fixed = components is not None and latent_dim is not None
     k_cap = int(components) if fixed else int(max_components)
     d_cap = int(latent_dim) if fixed else int(max_latent_dim)
-    backend = VBMFABackend(x, GCMFAConfig(k_cap, d_cap, x.shape[1]), prior, dtype=dtype,
-                           max_iter=max_iter, tol=tol, noise=noise)
+    backend = VBMFABackend(
+        x,
+        GCMFAConfig(k_cap, d_cap, x.shape[1]),
+        prior,
+        dtype=dtype,
+        max_iter=max_iter,
+        tol=tol,
+        noise=noise,
+    )
     resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed)
     result = select_structure(
-        backend, resp0, None, key=jax.random.PRNGKey(seed), omega=omega,
-        max_failures=max_failures, ard_threshold=ard_threshold, prune_dims=False,
-        select_components=not fixed, progress=progress,
+        backend,
+        resp0,
+        None,
+        key=jax.random.PRNGKey(seed),
+        omega=omega,
+        max_failures=max_failures,
+        ard_threshold=ard_threshold,
+        prune_dims=False,
+        select_components=not fixed,
+        progress=progress,
     )
     st = result.fit.state
     active = np.asarray(st.active)
@@ -242,8 +256,13 @@ def fit_post_coordination(
     lam = lam * keep[:, None, :]
     alignment = align(x, resp, z, d, n_neighbors=n_neighbors)
     u = np.asarray(st.dirichlet)[active]
-    params = aligned_params(u / u.sum(), np.asarray(st.load_mean[..., 0])[active], lam,
-                            np.asarray(st.noise_var), alignment)
+    params = aligned_params(
+        u / u.sum(),
+        np.asarray(st.load_mean[..., 0])[active],
+        lam,
+        np.asarray(st.noise_var),
+        alignment,
+    )
     seconds = time.perf_counter() - t0
     summary = summary_of(result, "post-coordination", seconds)
     summary["latent_dim"] = d
@@ -258,15 +277,16 @@ def fit_post_coordination(
         "alignment": {"n_neighbors": n_neighbors, "eigenvalues": alignment.eigenvalues.tolist()},
         "ard_rule": {
             "rule": "keep d = #{j: sum_s (N_s/N) sorted_j ||E[Lambda_s[:, j]]||^2 "
-                    "> threshold * mean_i Psi_ii}",
+            "> threshold * mean_i Psi_ii}",
             "threshold": ard_threshold,
             "dim_variance": result.dim_variance.tolist(),
             "noise_level": result.noise_level,
         },
         "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
     }
-    fitted = FittedModel(params=params, posterior=None, meta=meta,
-                         history=[r.to_json() for r in result.history])
+    fitted = FittedModel(
+        params=params, posterior=None, meta=meta, history=[r.to_json() for r in result.history]
+    )
     out = FitOutput(fitted, summary, result)
     out.selection.extra["alignment"] = alignment
     return out

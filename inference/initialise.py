@@ -138,8 +138,9 @@ def initialise(
     if method not in METHODS:
         raise InputError(f"--init: unknown method {method!r} (choose from {', '.join(METHODS)})")
     if method == "lle":
-        z = lle_coordinates(x, latent_dim, n_neighbors=n_neighbors, eigen_solver=eigen_solver,
-                            seed=seed)
+        z = lle_coordinates(
+            x, latent_dim, n_neighbors=n_neighbors, eigen_solver=eigen_solver, seed=seed
+        )
     else:
         z = pca_coordinates(x, latent_dim, seed=seed)
     points = z if cluster_space == "latent" else np.asarray(x, dtype=np.float64)

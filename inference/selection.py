@@ -42,8 +42,8 @@ comparator), with a fixed capacity and active masks, so nothing recompiles as S 
 from __future__ import annotations
 
 import time
-from functools import partial
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from typing import Any
 
 import jax
@@ -77,7 +77,9 @@ def split_component(
       $\\delta^T(x_n - \\mu_s) \\le 0$, the child takes the others; $\\delta \\sim N(0, \\text{cov}_s)$.
     """
     cov = covariances[parent]
-    chol = jnp.linalg.cholesky(cov + 1e-9 * jnp.trace(cov) * jnp.eye(cov.shape[-1], dtype=cov.dtype))
+    chol = jnp.linalg.cholesky(
+        cov + 1e-9 * jnp.trace(cov) * jnp.eye(cov.shape[-1], dtype=cov.dtype)
+    )
     delta = chol @ jax.random.normal(key, (cov.shape[-1],), cov.dtype)
     side = (x - means[parent]) @ delta > 0  # (N,)
     r_parent = resp[:, parent]
@@ -138,8 +140,10 @@ class Record:
     note: str = ""
 
     def to_json(self) -> dict:
-        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+            for k, v in asdict(self).items()
+        }
 
 
 @dataclass
@@ -208,8 +212,17 @@ class GCMFABackend:
 
     name = "vbgcmfa"
 
-    def __init__(self, x, config: GCMFAConfig, prior: GCMFAPrior | None = None, *, dtype=None,
-                 max_iter: int = 500, tol: float = 1e-6, noise: str = "diagonal"):
+    def __init__(
+        self,
+        x,
+        config: GCMFAConfig,
+        prior: GCMFAPrior | None = None,
+        *,
+        dtype=None,
+        max_iter: int = 500,
+        tol: float = 1e-6,
+        noise: str = "diagonal",
+    ):
         from gcmfa.inference import cavi
 
         if noise not in NOISE_MODELS:
@@ -218,8 +231,9 @@ class GCMFABackend:
         self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
         self.x = jnp.asarray(x, self.dtype)
         self.config = config
-        self.prior = prior if prior is not None else default_prior(x, config.latent_dim,
-                                                                    dtype=self.dtype)
+        self.prior = (
+            prior if prior is not None else default_prior(x, config.latent_dim, dtype=self.dtype)
+        )
         self.noise = noise
         if noise == "isotropic":
             self.prior = self.prior._replace(noise_precision=None)
@@ -244,16 +258,31 @@ class GCMFABackend:
         import warnings
 
         c = self._cavi
-        state = c.init_state(self.x, self.config, self.prior, jnp.asarray(resp, self.dtype),
-                             jnp.asarray(latent_mean, self.dtype), latent_cov=latent_cov,
-                             active=active, active_dims=active_dims, dtype=self.dtype)
+        state = c.init_state(
+            self.x,
+            self.config,
+            self.prior,
+            jnp.asarray(resp, self.dtype),
+            jnp.asarray(latent_mean, self.dtype),
+            latent_cov=latent_cov,
+            active=active,
+            active_dims=active_dims,
+            dtype=self.dtype,
+        )
         if self.noise == "isotropic":
             return self._fit_isotropic(state)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", c.ConvergenceWarning)
-            state, trace = c.fit_cavi(self.x, self.config, self.prior, state,
-                                      max_iter=self.max_iter, tol=self.tol, dtype=self.dtype,
-                                      progress=False)
+            state, trace = c.fit_cavi(
+                self.x,
+                self.config,
+                self.prior,
+                state,
+                max_iter=self.max_iter,
+                tol=self.tol,
+                dtype=self.dtype,
+                progress=False,
+            )
         return Fit(state, trace)
 
     def refit_masked(self, fit: Fit, resp, active, active_dims) -> Fit:
@@ -313,8 +342,17 @@ class VBMFABackend:
 
     name = "vbmfa"
 
-    def __init__(self, x, config: GCMFAConfig, prior: GCMFAPrior | None = None, *, dtype=None,
-                 max_iter: int = 500, tol: float = 1e-6, noise: str = "diagonal"):
+    def __init__(
+        self,
+        x,
+        config: GCMFAConfig,
+        prior: GCMFAPrior | None = None,
+        *,
+        dtype=None,
+        max_iter: int = 500,
+        tol: float = 1e-6,
+        noise: str = "diagonal",
+    ):
         from gcmfa.inference import vbmfa
 
         if noise not in NOISE_MODELS:
@@ -324,10 +362,15 @@ class VBMFABackend:
         self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
         self.x = jnp.asarray(x, self.dtype)
         self.config = config
-        self.vconfig = vbmfa.VBMFAConfig(config.num_components, config.latent_dim, config.obs_dim,
-                                         isotropic_noise=noise == "isotropic")
-        self.prior = prior if prior is not None else default_prior(x, config.latent_dim,
-                                                                    dtype=self.dtype)
+        self.vconfig = vbmfa.VBMFAConfig(
+            config.num_components,
+            config.latent_dim,
+            config.obs_dim,
+            isotropic_noise=noise == "isotropic",
+        )
+        self.prior = (
+            prior if prior is not None else default_prior(x, config.latent_dim, dtype=self.dtype)
+        )
         self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.prior)
         self.max_iter, self.tol = max_iter, tol
 
@@ -336,8 +379,9 @@ class VBMFABackend:
         if active is not None:
             resp = jnp.where(jnp.asarray(active)[None], resp, 0.0)
             resp = resp / jnp.maximum(jnp.sum(resp, axis=1, keepdims=True), 1e-300)
-        state, trace = self._vb.fit_vbmfa(resp, self.x, self.prior, self.vconfig,
-                                          max_iter=self.max_iter, tol=self.tol)
+        state, trace = self._vb.fit_vbmfa(
+            resp, self.x, self.prior, self.vconfig, max_iter=self.max_iter, tol=self.tol
+        )
         return Fit(state, trace)
 
     def refit_masked(self, fit: Fit, resp, active, active_dims) -> Fit:
@@ -381,8 +425,9 @@ class VBMFABackend:
 # ----------------------------------------------------------------------------- the loop
 
 
-def active_dimensions(dim_variance: np.ndarray, noise_level: float,
-                      threshold: float = 1.0) -> np.ndarray:
+def active_dimensions(
+    dim_variance: np.ndarray, noise_level: float, threshold: float = 1.0
+) -> np.ndarray:
     """The ARD rule: dimension j is active iff $v_j > \\text{threshold} \\cdot \\bar\\Psi$ (module doc)."""
     return np.asarray(dim_variance) > threshold * noise_level
 
@@ -401,11 +446,22 @@ def _remove_dead(backend, fit: Fit, threshold: float, history: list, counter: li
         before = fit.elbo
         fit = backend.refit_masked(fit, new_resp, keep, backend.active_dims(fit))
         counter[0] += len(fit.trace) - 1
-        history.append(Record(
-            len(history), "death", int(np.flatnonzero(dead)[0]), None, before, fit.elbo, True,
-            int(np.sum(keep)), int(np.sum(backend.active_dims(fit))), len(fit.trace) - 1,
-            time.perf_counter() - t0, note=f"removed slots {np.flatnonzero(dead).tolist()}",
-        ))
+        history.append(
+            Record(
+                len(history),
+                "death",
+                int(np.flatnonzero(dead)[0]),
+                None,
+                before,
+                fit.elbo,
+                True,
+                int(np.sum(keep)),
+                int(np.sum(backend.active_dims(fit))),
+                len(fit.trace) - 1,
+                time.perf_counter() - t0,
+                note=f"removed slots {np.flatnonzero(dead).tolist()}",
+            )
+        )
     return fit
 
 
@@ -463,9 +519,21 @@ def select_structure(
     active0 = np.asarray(jnp.sum(init_resp, axis=0) > 0)
     fit = backend.fit(init_resp, init_latent, None, jnp.asarray(active0), None)
     sweeps[0] += len(fit.trace) - 1
-    log(Record(0, "initial" if select_components else "fixed", None, None, None, fit.elbo, True,
-               int(active0.sum()), int(np.sum(backend.active_dims(fit))), len(fit.trace) - 1,
-               time.perf_counter() - t0))
+    log(
+        Record(
+            0,
+            "initial" if select_components else "fixed",
+            None,
+            None,
+            None,
+            fit.elbo,
+            True,
+            int(active0.sum()),
+            int(np.sum(backend.active_dims(fit))),
+            len(fit.trace) - 1,
+            time.perf_counter() - t0,
+        )
+    )
     fit = _remove_dead(backend, fit, death_threshold, history, sweeps)
 
     tried: set[int] = set()
@@ -486,8 +554,9 @@ def select_structure(
         parent = choose_parent(k_parent, scores, candidates, omega)
         child = int(np.flatnonzero(~active)[0])
         t0 = time.perf_counter()
-        new_resp, _ = split_component(k_dir, resp, backend.x, backend.means(fit),
-                                      backend.covariances(fit), parent, child)
+        new_resp, _ = split_component(
+            k_dir, resp, backend.x, backend.means(fit), backend.covariances(fit), parent, child
+        )
         splits_tried += 1
         new_mass = np.asarray(jnp.sum(new_resp, axis=0))
         new_active = active.copy()
@@ -500,8 +569,13 @@ def select_structure(
                 lat_mean, lat_cov = init_latent, None
             else:
                 lat_mean, lat_cov = backend.latent(fit)
-            cand = backend.fit(new_resp, lat_mean, lat_cov, jnp.asarray(new_active),
-                               jnp.asarray(backend.active_dims(fit)))
+            cand = backend.fit(
+                new_resp,
+                lat_mean,
+                lat_cov,
+                jnp.asarray(new_active),
+                jnp.asarray(backend.active_dims(fit)),
+            )
             sweeps[0] += len(cand.trace) - 1
             n_it = len(cand.trace) - 1
             sub: list[Record] = []
@@ -509,10 +583,22 @@ def select_structure(
             after = cand.elbo
             accepted = bool(np.isfinite(after) and after > before)
             note = f"{len(sub)} death(s) during re-convergence" if sub else ""
-        log(Record(len(history), "split", parent, child, before, after, accepted,
-                   int((backend.active(cand) if accepted else active).sum()),
-                   int(np.sum(backend.active_dims(fit))), n_it, time.perf_counter() - t0,
-                   note=note))
+        log(
+            Record(
+                len(history),
+                "split",
+                parent,
+                child,
+                before,
+                after,
+                accepted,
+                int((backend.active(cand) if accepted else active).sum()),
+                int(np.sum(backend.active_dims(fit))),
+                n_it,
+                time.perf_counter() - t0,
+                note=note,
+            )
+        )
         if accepted:
             grew = backend.active(cand).sum() > active.sum()
             fit = cand
@@ -533,15 +619,32 @@ def select_structure(
         t0 = time.perf_counter()
         before = fit.elbo
         lat_mean, lat_cov = backend.latent(fit)
-        pruned = backend.fit(backend.resp(fit), lat_mean, lat_cov,
-                             jnp.asarray(backend.active(fit)), jnp.asarray(dims))
+        pruned = backend.fit(
+            backend.resp(fit),
+            lat_mean,
+            lat_cov,
+            jnp.asarray(backend.active(fit)),
+            jnp.asarray(dims),
+        )
         sweeps[0] += len(pruned.trace) - 1
         pruned = _remove_dead(backend, pruned, death_threshold, history, sweeps)
-        log(Record(len(history), "prune_dims", None, None, before, pruned.elbo, True,
-                   int(backend.active(pruned).sum()), int(dims.sum()), len(pruned.trace) - 1,
-                   time.perf_counter() - t0,
-                   note=f"v_j={np.round(v, 6).tolist()} noise={noise:.6g} "
-                        f"E[rho_j]={np.round(rho, 4).tolist()} kept={dims.tolist()}"))
+        log(
+            Record(
+                len(history),
+                "prune_dims",
+                None,
+                None,
+                before,
+                pruned.elbo,
+                True,
+                int(backend.active(pruned).sum()),
+                int(dims.sum()),
+                len(pruned.trace) - 1,
+                time.perf_counter() - t0,
+                note=f"v_j={np.round(v, 6).tolist()} noise={noise:.6g} "
+                f"E[rho_j]={np.round(rho, 4).tolist()} kept={dims.tolist()}",
+            )
+        )
         fit = pruned
     v_final, noise_final, _, per = backend.dim_variance(fit)
     comp_dims = np.sum(per > ard_threshold * noise_final, axis=1)[backend.active(fit)]
@@ -580,7 +683,6 @@ __all__ = [
     "select_structure",
     "split_component",
 ]
-
 
 
 # ----------------------------------------------------------------------------- drivers
@@ -669,12 +771,28 @@ def fit_vbgcmfa(
     d_cap = int(latent_dim) if fixed else int(max_latent_dim)
     config = GCMFAConfig(k_cap, d_cap, x.shape[1])
     backend = GCMFABackend(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
-    start = initialise(x, capacity=k_cap, latent_dim=d_cap, num_components=k_cap if fixed else 1,
-                       method=init, seed=seed, n_neighbors=n_neighbors, eigen_solver=eigen_solver)
+    start = initialise(
+        x,
+        capacity=k_cap,
+        latent_dim=d_cap,
+        num_components=k_cap if fixed else 1,
+        method=init,
+        seed=seed,
+        n_neighbors=n_neighbors,
+        eigen_solver=eigen_solver,
+    )
     result = select_structure(
-        backend, start.resp, start.latent_mean, key=jax.random.PRNGKey(seed), omega=omega,
-        max_failures=max_failures, ard_threshold=ard_threshold, prune_dims=not fixed,
-        select_components=not fixed, latent_source=latent_source, progress=progress,
+        backend,
+        start.resp,
+        start.latent_mean,
+        key=jax.random.PRNGKey(seed),
+        omega=omega,
+        max_failures=max_failures,
+        ard_threshold=ard_threshold,
+        prune_dims=not fixed,
+        select_components=not fixed,
+        latent_source=latent_source,
+        progress=progress,
     )
     seconds = time.perf_counter() - t0
     post = result.fit.state.posterior
@@ -692,7 +810,7 @@ def fit_vbgcmfa(
         "prior": describe_prior(backend.prior),
         "ard_rule": {
             "rule": "keep dim j iff sum_s (N_s/N) ||E[Lambda_s[:, j]]||^2 E[Sigma_s,jj] "
-                    "> threshold * mean_i E[Psi_ii]",
+            "> threshold * mean_i E[Psi_ii]",
             "threshold": ard_threshold,
             "dim_variance": result.dim_variance.tolist(),
             "noise_level": result.noise_level,
@@ -701,6 +819,7 @@ def fit_vbgcmfa(
         },
         "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
     }
-    fitted = FittedModel(params=params, posterior=post, meta=meta,
-                         history=[r.to_json() for r in result.history])
+    fitted = FittedModel(
+        params=params, posterior=post, meta=meta, history=[r.to_json() for r in result.history]
+    )
     return FitOutput(fitted, summary, result)

@@ -1,6 +1,7 @@
 """Stochastic variational inference (NumPyro SVI) on the very model of :mod:`gcmfa.models.gcmfa`.
 
-Two guides, both fitted with ``TraceEnum_ELBO(max_plate_nesting=1)``:
+Two guides, both fitted with ``TraceEnum_ELBO(max_plate_nesting=1)`` (``Trace_ELBO`` when S = 1,
+see :func:`elbo_loss`):
 
 ``"meanfield"``
     A hand-written guide of the **same mean-field family as CAVI** (DESIGN §4, notes §3.3):
@@ -29,6 +30,10 @@ on other latent variables and for which NumPyro has the KL (the Dirichlet on $\\
 $\\rho$, $\\Sigma^{-1}$ and $\\Psi^{-1}$): that lowers the variance and leaves the expected value,
 the ELBO of the guide, unchanged. A prior without a registered KL (e.g.
 :class:`gcmfa.models.priors.LogNormalPrior`) falls back to the Monte Carlo term.
+
+All Gamma-family draws of the meanfield guide (and the Dirichlet, as normalised Gammas) come from
+one ``jax.random.gamma`` call: its implicit-reparameterisation gradient dominates the compilation
+time otherwise. Compiled SVI runners and ELBO estimators are cached per structure.
 
 The meanfield guide's parameters live in a ``param_map`` (constrained space, NumPyro's
 convention); :func:`guide_params_from_cavi` fills one from a CAVI posterior and

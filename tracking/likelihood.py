@@ -185,7 +185,7 @@ def _chunk(config: ChamferConfig, num: int) -> int:
 
 
 def map_hypotheses(fn, xs, config: ChamferConfig = DEFAULT_CONFIG):
-    """``vmap(fn)(xs)`` over the leading axis of the pytree ``xs``, in chunks (see ``chunk_size``)."""
+    """``vmap(fn)(xs)`` over the leading axis of the pytree ``xs``, in chunks (``chunk_size``)."""
     num = jax.tree_util.tree_leaves(xs)[0].shape[0]
     size = _chunk(config, num)
     if size == 0:

@@ -106,8 +106,10 @@ def load_data(path: str, min_rows: int = MIN_ROWS) -> tuple[np.ndarray, list | N
             with np.load(p, allow_pickle=False) as npz:
                 key = "X" if "X" in npz.files else "pose" if "pose" in npz.files else None
                 if key is None:
-                    raise InputError(f"{path}: .npz has no array 'X' or 'pose' "
-                                     f"(found {', '.join(npz.files) or 'nothing'})")
+                    raise InputError(
+                        f"{path}: .npz has no array 'X' or 'pose' "
+                        f"(found {', '.join(npz.files) or 'nothing'})"
+                    )
                 x = npz[key]
                 if "pose_layout" in npz.files:
                     layout = json.loads(str(npz["pose_layout"]))
@@ -121,8 +123,9 @@ def load_data(path: str, min_rows: int = MIN_ROWS) -> tuple[np.ndarray, list | N
     except InputError:
         raise
     except (OSError, ValueError, EOFError) as err:
-        raise InputError(f"{path}: cannot read ({str(err).splitlines()[0] if str(err) else err})"
-                         ) from None
+        raise InputError(
+            f"{path}: cannot read ({str(err).splitlines()[0] if str(err) else err})"
+        ) from None
     except Exception as err:  # zipfile.BadZipFile and friends from truncated files
         raise InputError(f"{path}: cannot read ({type(err).__name__})") from None
     return _check_matrix(x, path, min_rows), layout
@@ -141,22 +144,44 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("fit", help="learn a VBGCMFA (model selection of S and d)")
     p.add_argument("data", metavar="DATA", help=".npy / .npz (X or pose) / .csv of shape (N, D)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz)")
-    p.add_argument("--max-components", type=int, default=20, metavar="K",
-                   help="capacity of components for model selection (default 20)")
-    p.add_argument("--max-latent-dim", type=int, default=5, metavar="DMAX",
-                   help="latent dimensions before ARD pruning (default 5)")
-    p.add_argument("--components", type=int, default=None, metavar="S",
-                   help="fix S (with --latent-dim: no model selection)")
+    p.add_argument(
+        "--max-components",
+        type=int,
+        default=20,
+        metavar="K",
+        help="capacity of components for model selection (default 20)",
+    )
+    p.add_argument(
+        "--max-latent-dim",
+        type=int,
+        default=5,
+        metavar="DMAX",
+        help="latent dimensions before ARD pruning (default 5)",
+    )
+    p.add_argument(
+        "--components",
+        type=int,
+        default=None,
+        metavar="S",
+        help="fix S (with --latent-dim: no model selection)",
+    )
     p.add_argument("--latent-dim", type=int, default=None, metavar="d", help="fix d (with S)")
-    p.add_argument("--method", default="vbgcmfa",
-                   help="vbgcmfa (default), post-coordination, or a registered method")
+    p.add_argument(
+        "--method",
+        default="vbgcmfa",
+        help="vbgcmfa (default), post-coordination, or a registered method",
+    )
     p.add_argument("--init", default="lle", choices=["lle", "pca"], help="latent initialisation")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps per re-convergence")
     p.add_argument("--tol", type=float, default=1e-6, help="relative change of F to stop")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    p.add_argument("--noise", default="diagonal", choices=["diagonal", "isotropic"],
-                   help="shared diagonal Psi (the paper) or Psi = sigma^2 I")
+    p.add_argument(
+        "--noise",
+        default="diagonal",
+        choices=["diagonal", "isotropic"],
+        help="shared diagonal Psi (the paper) or Psi = sigma^2 I",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     p.set_defaults(func=run_fit)
 
@@ -192,8 +217,9 @@ def run_fit(args) -> int:
     _validate_structure(args)
     _load_optional_methods()
     if args.method not in FIT_METHODS:
-        raise InputError(f"--method: unknown method {args.method!r} "
-                         f"(choose from {', '.join(FIT_METHODS)})")
+        raise InputError(
+            f"--method: unknown method {args.method!r} (choose from {', '.join(FIT_METHODS)})"
+        )
     x, layout = load_data(args.data)
     d_cap = args.latent_dim if args.latent_dim is not None else args.max_latent_dim
     if args.init == "lle" and x.shape[0] <= 12 + 1:
@@ -206,10 +232,13 @@ def run_fit(args) -> int:
 
     def progress(rec):
         before = "" if rec.elbo_before is None else f"{rec.elbo_before:.6g} -> "
-        print(f"[{rec.proposal}] parent={rec.parent} F {before}{rec.elbo_after:.6g} "
-              f"accepted={rec.accepted} S={rec.num_components} d={rec.latent_dim} "
-              f"({rec.iterations} sweeps, {rec.seconds:.2f} s) {rec.note}".rstrip(),
-              file=sys.stderr, flush=True)
+        print(
+            f"[{rec.proposal}] parent={rec.parent} F {before}{rec.elbo_after:.6g} "
+            f"accepted={rec.accepted} S={rec.num_components} d={rec.latent_dim} "
+            f"({rec.iterations} sweeps, {rec.seconds:.2f} s) {rec.note}".rstrip(),
+            file=sys.stderr,
+            flush=True,
+        )
 
     options = dict(
         max_components=args.max_components,
@@ -231,8 +260,11 @@ def run_fit(args) -> int:
     if layout is not None:
         fitted.meta["pose_layout"] = layout
     fitted.meta.setdefault("method", args.method)
-    fitted.meta["data"] = {"source": str(args.data), "num_data": int(x.shape[0]),
-                           "obs_dim": int(x.shape[1])}
+    fitted.meta["data"] = {
+        "source": str(args.data),
+        "num_data": int(x.shape[0]),
+        "obs_dim": int(x.shape[1]),
+    }
     params = fitted.params
     if not all(np.all(np.isfinite(np.asarray(a))) for a in params):
         raise RuntimeError("the fit produced non-finite parameters")
@@ -244,9 +276,11 @@ def run_fit(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{args.out}: {args.method}, S={summary['num_components']}, "
-              f"d={summary['latent_dim']}, F={summary['elbo']:.6g}, "
-              f"{summary['iterations']} sweeps, {seconds:.1f} s")
+        print(
+            f"{args.out}: {args.method}, S={summary['num_components']}, "
+            f"d={summary['latent_dim']}, F={summary['elbo']:.6g}, "
+            f"{summary['iterations']} sweeps, {seconds:.1f} s"
+        )
     return 0
 
 
@@ -260,8 +294,9 @@ def run_embed(args) -> int:
     fitted = _load_model(args.model)
     x, _ = load_data(args.data, min_rows=1)
     if x.shape[1] != fitted.params.obs_dim:
-        raise InputError(f"{args.data}: has {x.shape[1]} columns, the model expects "
-                         f"{fitted.params.obs_dim}")
+        raise InputError(
+            f"{args.data}: has {x.shape[1]} columns, the model expects {fitted.params.obs_dim}"
+        )
     if np.asarray(fitted.params.means).dtype == np.float64:
         import jax
 
@@ -281,8 +316,10 @@ def run_reconstruct(args) -> int:
     fitted = _load_model(args.model)
     g, _ = load_data(args.latent, min_rows=1)
     if g.shape[1] != fitted.params.latent_dim:
-        raise InputError(f"{args.latent}: has {g.shape[1]} columns, the model's latent "
-                         f"dimension is {fitted.params.latent_dim}")
+        raise InputError(
+            f"{args.latent}: has {g.shape[1]} columns, the model's latent "
+            f"dimension is {fitted.params.latent_dim}"
+        )
     if np.asarray(fitted.params.means).dtype == np.float64:
         import jax
 

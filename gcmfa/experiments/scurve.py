@@ -116,14 +116,25 @@ def reconstruction_errors(recon: np.ndarray, target: np.ndarray) -> dict:
     }
 
 
-def fit_method(method: str, x: np.ndarray, *, seed: int, quick: bool = False,
-               noise_model: str = "diagonal", **kwargs):
+def fit_method(
+    method: str,
+    x: np.ndarray,
+    *,
+    seed: int,
+    quick: bool = False,
+    noise_model: str = "diagonal",
+    **kwargs,
+):
     """Fit one method with model selection; returns a :class:`~gcmfa.inference.selection.FitOutput`."""
     from gcmfa.inference.alignment import fit_post_coordination
     from gcmfa.inference.selection import fit_vbgcmfa
 
-    opts = dict(max_components=kwargs.pop("max_components", 16),
-                max_latent_dim=kwargs.pop("max_latent_dim", 3), seed=seed, noise=noise_model)
+    opts = dict(
+        max_components=kwargs.pop("max_components", 16),
+        max_latent_dim=kwargs.pop("max_latent_dim", 3),
+        seed=seed,
+        noise=noise_model,
+    )
     if quick:
         opts.update(max_iter=150, tol=1e-5, max_failures=4)
     opts.update(kwargs)
@@ -155,13 +166,27 @@ def evaluate(params, noisy: np.ndarray, clean: np.ndarray) -> dict:
     }
 
 
-def run_one(generator: str, seed: int, *, n: int = 1200, noise: float = 0.06, quick: bool = False,
-            methods=METHODS, **kwargs) -> dict:
+def run_one(
+    generator: str,
+    seed: int,
+    *,
+    n: int = 1200,
+    noise: float = 0.06,
+    quick: bool = False,
+    methods=METHODS,
+    **kwargs,
+) -> dict:
     """Fit both methods on one data set and evaluate them; returns a JSON-able dict (+ arrays)."""
     noisy, clean, t = make_data(generator, n, noise, seed)
-    out = {"generator": generator, "seed": seed, "n": n, "noise": noise,
-           "noise_model": kwargs.get("noise_model", "diagonal"),
-           "floor": noise_floor(generator, noisy, clean), "methods": {}}
+    out = {
+        "generator": generator,
+        "seed": seed,
+        "n": n,
+        "noise": noise,
+        "noise_model": kwargs.get("noise_model", "diagonal"),
+        "floor": noise_floor(generator, noisy, clean),
+        "methods": {},
+    }
     arrays = {"noisy": noisy, "clean": clean, "t": t}
     for method in methods:
         t0 = time.perf_counter()
@@ -195,7 +220,8 @@ def aggregate(runs: list[dict]) -> dict:
             floors = np.array([r["floor"][kind] for r in rs])
             entry[f"floor_{kind}"] = floors.mean(axis=0).tolist()
             entry[f"floor_overall_{kind}"] = float(
-                np.mean([r["floor"][f"overall_{kind}"] for r in rs]))
+                np.mean([r["floor"][f"overall_{kind}"] for r in rs])
+            )
         for method in rs[0]["methods"]:
             m = {}
             for kind in ("vs_clean", "vs_noisy"):
@@ -205,19 +231,23 @@ def aggregate(runs: list[dict]) -> dict:
                 m[f"rmse_{kind}_sd"] = rm.std(axis=0).tolist()
                 m[f"ratio_to_floor_{kind}"] = (rm / fl).mean(axis=0).tolist()
                 m[f"abs_mean_{kind}"] = np.mean(
-                    [r["methods"][method][kind]["abs_mean"] for r in rs], axis=0).tolist()
+                    [r["methods"][method][kind]["abs_mean"] for r in rs], axis=0
+                ).tolist()
                 m[f"abs_var_{kind}"] = np.mean(
-                    [r["methods"][method][kind]["abs_var"] for r in rs], axis=0).tolist()
+                    [r["methods"][method][kind]["abs_var"] for r in rs], axis=0
+                ).tolist()
             m["num_components"] = [r["methods"][method]["num_components"] for r in rs]
             m["latent_dim"] = [r["methods"][method]["latent_dim"] for r in rs]
             m["seconds"] = [r["methods"][method]["seconds"] for r in rs]
             entry[method] = m
         ours, post = entry.get("vbgcmfa"), entry.get("post-coordination")
         if ours and post:
-            entry["ours_below_post_every_coordinate_vs_clean"] = bool(np.all(
-                np.array(ours["rmse_vs_clean_mean"]) < np.array(post["rmse_vs_clean_mean"])))
-            entry["ours_below_post_every_coordinate_vs_noisy"] = bool(np.all(
-                np.array(ours["rmse_vs_noisy_mean"]) < np.array(post["rmse_vs_noisy_mean"])))
+            entry["ours_below_post_every_coordinate_vs_clean"] = bool(
+                np.all(np.array(ours["rmse_vs_clean_mean"]) < np.array(post["rmse_vs_clean_mean"]))
+            )
+            entry["ours_below_post_every_coordinate_vs_noisy"] = bool(
+                np.all(np.array(ours["rmse_vs_noisy_mean"]) < np.array(post["rmse_vs_noisy_mean"]))
+            )
         table[gen] = entry
     return table
 
@@ -228,8 +258,9 @@ def _ellipse(ax, mean2, cov2, **kw):
     vals, vecs = np.linalg.eigh(cov2)
     vals = np.maximum(vals, 1e-12)
     angle = np.degrees(np.arctan2(vecs[1, -1], vecs[0, -1]))
-    ax.add_patch(Ellipse(mean2, 4 * np.sqrt(vals[-1]), 4 * np.sqrt(vals[0]), angle=angle,
-                         fill=False, **kw))
+    ax.add_patch(
+        Ellipse(mean2, 4 * np.sqrt(vals[-1]), 4 * np.sqrt(vals[0]), angle=angle, fill=False, **kw)
+    )
 
 
 def figure(arrays: dict, path: str | os.PathLike, title: str = "") -> Path:
@@ -315,17 +346,32 @@ def run(
     runs, figures = [], {}
     for gen in generators:
         for seed in seeds:
-            res, arrays = run_one(gen, seed, n=n, noise=noise, quick=quick, methods=methods,
-                                  **kwargs)
+            res, arrays = run_one(
+                gen, seed, n=n, noise=noise, quick=quick, methods=methods, **kwargs
+            )
             runs.append(res)
             if progress is not None:
                 progress(res)
             if out_dir is not None and seed == seeds[0]:
-                figures[gen] = str(figure(arrays, Path(out_dir) / f"scurve_{gen}.png",
-                                          title=f"S-curve ({gen}), seed {seed}, noise {noise}"))
-    result = {"config": {"n": n, "noise": noise, "seeds": list(seeds),
-                         "generators": list(generators), "quick": quick},
-              "table": aggregate(runs), "runs": runs, "figures": figures}
+                figures[gen] = str(
+                    figure(
+                        arrays,
+                        Path(out_dir) / f"scurve_{gen}.png",
+                        title=f"S-curve ({gen}), seed {seed}, noise {noise}",
+                    )
+                )
+    result = {
+        "config": {
+            "n": n,
+            "noise": noise,
+            "seeds": list(seeds),
+            "generators": list(generators),
+            "quick": quick,
+        },
+        "table": aggregate(runs),
+        "runs": runs,
+        "figures": figures,
+    }
     if out_dir is not None:
         path = Path(out_dir) / "scurve.json"
         with atomic_file(path) as tmp:

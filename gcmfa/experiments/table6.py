@@ -220,6 +220,8 @@ def run_table6(
             _overlay(out / f"overlay_{action}.png", seq, estimates["mht"], gt)
         except Exception as err:  # a figure must not lose the numbers
             entry["overlay_error"] = str(err)
+        with atomic_file(out / "table6.partial.json") as tmp:  # survives an interrupted run
+            tmp.write_text(json.dumps(result, indent=1))
     with atomic_file(out / "table6.json") as tmp:
         tmp.write_text(json.dumps(result, indent=1))
     with atomic_file(out / "table6.md") as tmp:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gcmfa.inference.alignment import aligned_params, align, lle_weights
+from gcmfa.inference.alignment import align, aligned_params, lle_weights
 from gcmfa.models.types import GCMFAParams
 
 

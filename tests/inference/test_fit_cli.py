@@ -27,22 +27,40 @@ def data_file(tmp_path_factory):
     return d, path, np.asarray(x)
 
 
-@pytest.fixture(scope="module")
-def fitted_model(data_file):
-    d, path, x = data_file
-    out = d / "model.npz"
-    return out
-
-
 def test_fit_embed_reconstruct(data_file, capsys):
     d, path, x = data_file
     model = d / "model.npz"
-    rc = main(["fit", str(path), "--out", str(model), "--components", "5", "--latent-dim", "5",
-               "--init", "pca", "--max-iter", "40", "--dtype", "float64", "--json"])
+    rc = main(
+        [
+            "fit",
+            str(path),
+            "--out",
+            str(model),
+            "--components",
+            "5",
+            "--latent-dim",
+            "5",
+            "--init",
+            "pca",
+            "--max-iter",
+            "40",
+            "--dtype",
+            "float64",
+            "--json",
+        ]
+    )
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("num_components", "latent_dim", "elbo", "elbo_trace", "iterations", "seconds",
-                "splits_tried", "splits_accepted"):
+    for key in (
+        "num_components",
+        "latent_dim",
+        "elbo",
+        "elbo_trace",
+        "iterations",
+        "seconds",
+        "splits_tried",
+        "splits_accepted",
+    ):
         assert key in summary
     assert summary["splits_tried"] == 0 and summary["iterations"] >= 1
     assert summary["elbo"] == pytest.approx(summary["elbo_trace"][-1])
@@ -63,8 +81,24 @@ def test_npz_pose_layout_is_carried(data_file, capsys):
     layout = [{"name": "root", "start": 0, "stop": 10, "kind": "expmap"}]
     np.savez(d / "poses.npz", pose=x[:60, :4], pose_layout=np.asarray(json.dumps(layout)))
     out = d / "pc.npz"
-    rc = main(["fit", str(d / "poses.npz"), "--out", str(out), "--method", "post-coordination",
-               "--components", "2", "--latent-dim", "1", "--max-iter", "30", "--dtype", "float64"])
+    rc = main(
+        [
+            "fit",
+            str(d / "poses.npz"),
+            "--out",
+            str(out),
+            "--method",
+            "post-coordination",
+            "--components",
+            "2",
+            "--latent-dim",
+            "1",
+            "--max-iter",
+            "30",
+            "--dtype",
+            "float64",
+        ]
+    )
     assert rc == 0
     fitted = load_model(out)
     assert fitted.meta["pose_layout"] == layout
@@ -93,8 +127,9 @@ def test_bad_inputs(tmp_path, capsys, data_file):
     np.savetxt(tmp_path / "inf.csv", x, delimiter=",")
     _bad(capsys, ["fit", str(tmp_path / "inf.csv"), "--out", str(out)], out)
     np.save(tmp_path / "few.npy", np.zeros((5, 3)))
-    assert "too few rows" in _bad(capsys, ["fit", str(tmp_path / "few.npy"), "--out", str(out)],
-                                  out)
+    assert "too few rows" in _bad(
+        capsys, ["fit", str(tmp_path / "few.npy"), "--out", str(out)], out
+    )
     (tmp_path / "junk.npy").write_bytes(b"garbage")
     _bad(capsys, ["fit", str(tmp_path / "junk.npy"), "--out", str(out)], out)
     np.savez(tmp_path / "nox.npz", Y=np.zeros((50, 3)))
@@ -116,8 +151,14 @@ def test_bad_model_and_latents(tmp_path, capsys, data_file):
     from gcmfa.models.types import GCMFAParams
 
     rng = np.random.default_rng(0)
-    p = GCMFAParams(np.ones(1), rng.random((1, 10)), rng.random((1, 10, 2)), np.zeros((1, 2)),
-                    np.ones((1, 2)), np.ones(10))
+    p = GCMFAParams(
+        np.ones(1),
+        rng.random((1, 10)),
+        rng.random((1, 10, 2)),
+        np.zeros((1, 2)),
+        np.ones((1, 2)),
+        np.ones(10),
+    )
     save_model(tmp_path / "ok.npz", FittedModel(params=p))
     with np.load(tmp_path / "ok.npz") as npz:
         arrays = {k: npz[k] for k in npz.files}
@@ -126,11 +167,18 @@ def test_bad_model_and_latents(tmp_path, capsys, data_file):
     arrays["header"] = np.array(json.dumps(header))
     np.savez(tmp_path / "v99.npz", **arrays)
     assert "format_version" in _bad(
-        capsys, ["embed", str(tmp_path / "v99.npz"), str(path), "--out", str(out)], out)
+        capsys, ["embed", str(tmp_path / "v99.npz"), str(path), "--out", str(out)], out
+    )
     # wrong number of columns for the model
     np.save(tmp_path / "x3.npy", np.zeros((30, 3)))
-    _bad(capsys, ["embed", str(tmp_path / "ok.npz"), str(tmp_path / "x3.npy"), "--out", str(out)],
-         out)
+    _bad(
+        capsys,
+        ["embed", str(tmp_path / "ok.npz"), str(tmp_path / "x3.npy"), "--out", str(out)],
+        out,
+    )
     np.save(tmp_path / "g3.npy", np.zeros((30, 3)))
-    _bad(capsys, ["reconstruct", str(tmp_path / "ok.npz"), str(tmp_path / "g3.npy"), "--out",
-                  str(out)], out)
+    _bad(
+        capsys,
+        ["reconstruct", str(tmp_path / "ok.npz"), str(tmp_path / "g3.npy"), "--out", str(out)],
+        out,
+    )

@@ -25,9 +25,12 @@ def _params(rng, s=3, d=2, dd=4, full=False):
     if full:
         lv = np.einsum("sk,kl->skl", lv, np.eye(d))
     return GCMFAParams(
-        weights=np.full(s, 1.0 / s), means=rng.standard_normal((s, dd)),
-        loadings=rng.standard_normal((s, dd, d)), centres=rng.standard_normal((s, d)),
-        latent_variances=lv, noise_variances=rng.random(dd) + 0.01,
+        weights=np.full(s, 1.0 / s),
+        means=rng.standard_normal((s, dd)),
+        loadings=rng.standard_normal((s, dd, d)),
+        centres=rng.standard_normal((s, d)),
+        latent_variances=lv,
+        noise_variances=rng.random(dd) + 0.01,
     )
 
 
@@ -35,10 +38,13 @@ def _posterior(rng, k=4, d=2, dd=4, noise_point=False):
     g = lambda *shape: rng.random(shape) + 0.5  # noqa: E731
     noise = QPoint(g(dd)) if noise_point else QGamma(g(dd), g(dd))
     return Posterior(
-        weights=QDirichlet(g(k)), ard_precision=QGamma(g(k, d), g(k, d)),
+        weights=QDirichlet(g(k)),
+        ard_precision=QGamma(g(k, d), g(k, d)),
         loadings=QRowGaussian(g(k, dd, d + 1), g(k, dd, d + 1, d + 1)),
-        centres=QGaussian(g(k, d), g(k, d, d)), latent_precision=QGamma(g(k, d), g(k, d)),
-        noise_precision=noise, active=np.array([True, True, False, True]),
+        centres=QGaussian(g(k, d), g(k, d, d)),
+        latent_precision=QGamma(g(k, d), g(k, d)),
+        noise_precision=noise,
+        active=np.array([True, True, False, True]),
         active_dims=np.array([True, False]),
     )
 
@@ -47,9 +53,13 @@ def _posterior(rng, k=4, d=2, dd=4, noise_point=False):
 def test_round_trip_is_exact(tmp_path, noise_point):
     rng = np.random.default_rng(0)
     fitted = FittedModel(
-        params=_params(rng), posterior=_posterior(rng, noise_point=noise_point),
-        meta={"method": "vbgcmfa", "elbo": -12.5, "pose_layout": [{"name": "a", "start": 0,
-                                                                    "stop": 3}]},
+        params=_params(rng),
+        posterior=_posterior(rng, noise_point=noise_point),
+        meta={
+            "method": "vbgcmfa",
+            "elbo": -12.5,
+            "pose_layout": [{"name": "a", "start": 0, "stop": 3}],
+        },
         history=[{"step": 0, "proposal": "initial", "elbo_after": -13.0, "accepted": True}],
     )
     path = save_model(tmp_path / "m.npz", fitted)
@@ -60,7 +70,8 @@ def test_round_trip_is_exact(tmp_path, noise_point):
     assert type(back.posterior) is Posterior
     assert type(back.posterior.noise_precision) is (QPoint if noise_point else QGamma)
     for a, b in zip(
-        np.asarray(fitted.posterior.loadings.cov), np.asarray(back.posterior.loadings.cov),
+        np.asarray(fitted.posterior.loadings.cov),
+        np.asarray(back.posterior.loadings.cov),
         strict=True,
     ):
         np.testing.assert_array_equal(a, b)

@@ -34,11 +34,13 @@ def test_latent_to_data_matches_numpy(model):
     p = _np(params)
     out = np.asarray(latent_to_data(params, jnp.asarray(g[:7])))
     for n in range(7):
-        logw = np.array([
-            np.log(p.weights[s]) + multivariate_normal.logpdf(
-                g[n], p.centres[s], np.diag(p.latent_variances[s]))
-            for s in range(3)
-        ])
+        logw = np.array(
+            [
+                np.log(p.weights[s])
+                + multivariate_normal.logpdf(g[n], p.centres[s], np.diag(p.latent_variances[s]))
+                for s in range(3)
+            ]
+        )
         w = np.exp(logw - logw.max())
         w /= w.sum()
         local = p.means + np.einsum("sik,sk->si", p.loadings, g[n] - p.centres)
@@ -52,7 +54,11 @@ def test_exact_posterior_matches_bayes(model):
     for n in range(5):
         logw, means, covs = [], [], []
         for s in range(3):
-            lam, sig, psi = p.loadings[s], np.diag(p.latent_variances[s]), np.diag(p.noise_variances)
+            lam, sig, psi = (
+                p.loadings[s],
+                np.diag(p.latent_variances[s]),
+                np.diag(p.noise_variances),
+            )
             c = lam @ sig @ lam.T + psi
             logw.append(np.log(p.weights[s]) + multivariate_normal.logpdf(x[n], p.means[s], c))
             gain = sig @ lam.T @ np.linalg.inv(c)
@@ -89,8 +95,9 @@ def test_batch_shapes_and_vmap(model):
     flat = data_to_latent(params, jnp.asarray(x[:12]))
     np.testing.assert_allclose(np.asarray(post.mean).reshape(12, 2), np.asarray(flat.mean))
     one = jax.vmap(lambda v: latent_to_data(params, v))(flat.mean)
-    np.testing.assert_allclose(np.asarray(one), np.asarray(latent_to_data(params, flat.mean)),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(one), np.asarray(latent_to_data(params, flat.mean)), atol=1e-12
+    )
     assert reconstruct(params, xb).shape == (3, 4, 5)
 
 
@@ -101,17 +108,18 @@ def test_full_latent_covariance_equals_diagonal(model):
         a = data_to_latent(params, jnp.asarray(x[:20]), method=method)
         b = data_to_latent(full, jnp.asarray(x[:20]), method=method)
         np.testing.assert_allclose(np.asarray(a.mean), np.asarray(b.mean), atol=1e-10)
-    np.testing.assert_allclose(np.asarray(latent_responsibilities(params, jnp.asarray(g))),
-                               np.asarray(latent_responsibilities(full, jnp.asarray(g))),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(latent_responsibilities(params, jnp.asarray(g))),
+        np.asarray(latent_responsibilities(full, jnp.asarray(g))),
+        atol=1e-12,
+    )
 
 
 def test_single_component_is_affine():
     p = random_params(jax.random.PRNGKey(0), GCMFAConfig(1, 2, 4), dtype=jnp.float64)
     g = jax.random.normal(jax.random.PRNGKey(1), (10, 2), jnp.float64)
     expected = p.means[0] + (g - p.centres[0]) @ p.loadings[0].T
-    np.testing.assert_allclose(np.asarray(latent_to_data(p, g)), np.asarray(expected),
-                               atol=1e-12)
+    np.testing.assert_allclose(np.asarray(latent_to_data(p, g)), np.asarray(expected), atol=1e-12)
 
 
 def test_unknown_method_rejected(model):

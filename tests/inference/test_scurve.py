@@ -46,12 +46,22 @@ def _pca_rmse(noisy):
 
 
 def test_post_coordination_reconstructs_better_than_pca():
-    """reconstruct(embed(x)) through the shared mappings (Eq. 6 then Eq. 7), full latent covs."""
+    """reconstruct(embed(x)) through the shared mappings (Eq. 6 then Eq. 7), full latent covs.
+
+    Isotropic noise (the S-curve's own): a diagonal Psi absorbs the axis-aligned height (report).
+    """
     from gcmfa.inference.alignment import fit_post_coordination
 
     noisy, clean, _ = S.make_data("sklearn", 400, SIGMA, seed=0)
-    out = fit_post_coordination(noisy, components=8, latent_dim=2, dtype=jnp.float64,
-                                max_iter=200, tol=1e-6)
+    out = fit_post_coordination(
+        noisy,
+        components=8,
+        latent_dim=2,
+        dtype=jnp.float64,
+        noise="isotropic",
+        max_iter=200,
+        tol=1e-6,
+    )
     ev = S.evaluate(out.fitted.params, noisy, clean)
     assert ev["vs_noisy"]["overall_rmse"] < 0.5 * _pca_rmse(noisy)
 
@@ -62,8 +72,17 @@ def test_vbgcmfa_small_fit_reconstructs_better_than_pca():
     from gcmfa.inference.selection import fit_vbgcmfa
 
     noisy, clean, _ = S.make_data("sklearn", 400, SIGMA, seed=0)
-    out = fit_vbgcmfa(noisy, components=8, latent_dim=2, init="lle", eigen_solver="dense",
-                      dtype=jnp.float64, max_iter=150, tol=1e-6)
+    out = fit_vbgcmfa(
+        noisy,
+        components=8,
+        latent_dim=2,
+        init="lle",
+        eigen_solver="dense",
+        dtype=jnp.float64,
+        max_iter=150,
+        tol=1e-6,
+        noise="isotropic",
+    )
     ev = S.evaluate(out.fitted.params, noisy, clean)
     assert ev["vs_noisy"]["overall_rmse"] < 0.5 * _pca_rmse(noisy)
 

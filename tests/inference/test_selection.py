@@ -62,8 +62,17 @@ def test_choose_parent_follows_exp_minus_omega_f():
 def recovery():
     true = random_params(jax.random.PRNGKey(0), GCMFAConfig(3, 2, 10), dtype=jnp.float64)
     x, _, s = sample_gcmfa(jax.random.PRNGKey(1), true, 450)
-    out = fit_vbgcmfa(np.asarray(x), max_components=5, max_latent_dim=5, init="pca", seed=0,
-                      dtype=jnp.float64, max_iter=200, tol=1e-5, max_failures=4)
+    out = fit_vbgcmfa(
+        np.asarray(x),
+        max_components=5,
+        max_latent_dim=5,
+        init="pca",
+        seed=0,
+        dtype=jnp.float64,
+        max_iter=200,
+        tol=1e-5,
+        max_failures=4,
+    )
     return true, np.asarray(x), np.asarray(s), out
 
 

@@ -36,8 +36,9 @@ def test_bound_monotone_every_update(data, isotropic):
     st, f = V.vbmfa_step(st, xj, prior, cfg)
     f = float(f)
     updates = [jax.jit(u, static_argnames="config") for u in V.UPDATES]
-    total = jax.jit(lambda st, x, p, config: V.bound(st, x, p, config).total,
-                    static_argnames="config")
+    total = jax.jit(
+        lambda st, x, p, config: V.bound(st, x, p, config).total, static_argnames="config"
+    )
     for _ in range(8):
         for name, update in zip([u.__name__ for u in V.UPDATES], updates, strict=True):
             st = update(st, xj, prior, config=cfg)
@@ -52,8 +53,14 @@ def test_sweeps_monotone_and_converge(data):
     x, _ = data
     prior = default_prior(x, D_MAX, dtype=jnp.float64)
     cfg = V.VBMFAConfig(K, D_MAX, D)
-    _, trace = V.fit_vbmfa(jnp.asarray(kmeans_responsibilities(x, 3, K)), jnp.asarray(x), prior,
-                           cfg, max_iter=400, tol=1e-9)
+    _, trace = V.fit_vbmfa(
+        jnp.asarray(kmeans_responsibilities(x, 3, K)),
+        jnp.asarray(x),
+        prior,
+        cfg,
+        max_iter=400,
+        tol=1e-9,
+    )
     assert np.all(np.diff(trace) >= -1e-7 * np.abs(trace[1:]))
 
 

@@ -146,7 +146,7 @@ def test_log_likelihood_fn_over_poses():
     from gcmfa.tracking.kinematics import forward_kinematics
 
     names, cams, w, h = scaled_rig(0.5)
-    skel = sk.default_skeleton(jnp.float64)
+    skel = sk.default_skeleton()
     rng = np.random.default_rng(6)
     H = 64
     pose = 0.1 * rng.standard_normal(sk.POSE_DIM)
@@ -160,7 +160,9 @@ def test_log_likelihood_fn_over_poses():
     body = bm.body_from_joints(np.asarray(joints[1]), sk.SEGMENTS, sk.JOINT_NAMES)
     masks = render.render_silhouettes(joints[0], body, cams, w, h)
     obs = ob.preprocess_masks(masks, rng=0)
-    fn = lk.make_log_likelihood_fn(skel, cams, body, temperature=2.0)
+    # chunks of 16 exercise the lax.map path that the trackers hit (500+ hypotheses)
+    config = lk.ChamferConfig(chunk_size=16)
+    fn = lk.make_log_likelihood_fn(skel, cams, body, temperature=2.0, config=config)
     ll = np.asarray(fn(jnp.asarray(poses), heading, pelvis, obs))
     assert ll.shape == (H,) and np.argmax(ll) == 0
     direct = -np.asarray(lk.chamfer_cost(joints, obs, cams, body)) / 2.0
