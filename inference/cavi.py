@@ -52,8 +52,9 @@ Verbeek 2006; with VB factors it changes as follows):
    :mod:`gcmfa.models.gcmfa`), so only its diagonal is updated, as Gamma posteriors.
 5. Line 11 ($\\Psi$) normalises by $\\tilde q$ within each component and sums over s, which counts
    each point S times; the correct normaliser is N (``update_noise``).
-6. $\\mu_s$ and $\\Lambda_s$ are updated jointly (Beal's augmented loading), not $\\mu_s$ first as the
-   weighted data mean (line 8), which ignores $\\Lambda_s(\\bar g - \\kappa_s)$.
+6. $\\mu_s$ and $\\Lambda_s$ are updated jointly (Beal's augmented loading). Line 8 sets $\\mu_s$ to
+   the weighted data mean, which is the maximum only when $\\kappa_s$ is exactly the weighted
+   mean of the $m_n$ (true at the ML fixed point of line 6, not under the priors here).
 
 Order of one sweep (``cavi_step``): E-step ``latents, assignments``, then M-step
 ``weights, latent_precisions, centres, loadings, ard, noise`` (Beal's ``learn``: X, Q(s), then
@@ -437,27 +438,25 @@ _GLOBAL_UPDATES = {
 }
 
 
-@jax.jit
 def e_step(
     posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
 ) -> LocalPosterior:
-    """Update the local factors: q(g_n), then q(s_n)."""
+    """Update the local factors: q(g_n), then q(s_n) (each a jitted update)."""
     local = update_latents(posterior, local, data, prior)
     return update_assignments(posterior, local, data, prior)
 
 
-@jax.jit
 def m_step(
     posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
 ) -> Posterior:
-    """Update the global factors in the order of :data:`UPDATE_ORDER` (statistics computed once)."""
+    """Update the global factors in the order of :data:`UPDATE_ORDER` (statistics computed once).
+
+    Each update is its own jitted function; the composition is pure and jit-able.
+    """
     stats = sufficient_statistics(local, data, posterior)
     for name in UPDATE_ORDER[2:]:
         posterior = _GLOBAL_UPDATES[name](posterior, local, data, prior, stats)
     return posterior
-
-
-_elbo_terms_jit = jax.jit(elbo_terms)
 
 
 def cavi_step(
@@ -465,11 +464,11 @@ def cavi_step(
 ) -> tuple[CAVIState, CAVIInfo]:
     """One CAVI sweep (E-step then M-step, :data:`UPDATE_ORDER`) and the bound after it.
 
-    Pure and jit-able. It is a composition of three jitted stages (:func:`e_step`,
-    :func:`m_step`, the bound), not one fused jit: the stages' compiled code is shared with
-    :func:`init_state` and with callers that use the stages alone, which saves one large
-    compilation (seconds on 2 cores; DESIGN §8) for a dispatch overhead of well under 1 % of a
-    sweep (measured at N=3000, K=20). ``jax.jit(cavi_step, static_argnames="config")`` fuses it.
+    Pure and jit-able. It is a composition of the jitted updates and the jitted bound, not one
+    fused jit: their compiled code is shared with :func:`init_state`, with the per-update tests
+    and with callers that use single updates, which saves two large compilations (seconds each on
+    2 cores; DESIGN §8) for a dispatch overhead of about 1 % of a sweep at N=3000, K=20.
+    ``jax.jit(cavi_step, static_argnames="config")`` fuses it.
 
     Args:
       state: current :class:`CAVIState`.
@@ -480,7 +479,7 @@ def cavi_step(
     _check_shapes(state.posterior, data, config)
     local = e_step(state.posterior, state.local, data, prior)
     posterior = m_step(state.posterior, local, data, prior)
-    terms = _elbo_terms_jit(posterior, local, data, prior)
+    terms = elbo_terms(posterior, local, data, prior)
     f = terms.total()
     new = CAVIState(posterior, local, f, state.step + 1)
     return new, CAVIInfo(elbo_terms=terms, delta=f - state.elbo)
@@ -580,7 +579,7 @@ def init_state(
     local = masked_local(local, posterior)
     for _ in range(max(num_m_steps, 1)):
         posterior = m_step(posterior, local, x, prior)
-    f = _elbo_terms_jit(posterior, local, x, prior).total()
+    f = elbo_terms(posterior, local, x, prior).total()
     return CAVIState(posterior, local, f, jnp.zeros((), jnp.int32))
 
 
@@ -630,7 +629,7 @@ def fit_cavi(
     prior = _cast_prior(prior, dtype)
     if isinstance(init, CAVIState):
         state = _cast_state(init, dtype)
-        state = state._replace(elbo=_elbo_terms_jit(state.posterior, state.local, x, prior).total())
+        state = state._replace(elbo=elbo_terms(state.posterior, state.local, x, prior).total())
     elif isinstance(init, LocalPosterior):
         state = init_state(
             x, config, prior, init.resp, init.latent_mean, latent_cov=init.latent_cov, dtype=dtype

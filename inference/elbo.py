@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.scipy.special import digamma, gammaln, xlogy
@@ -309,6 +310,7 @@ def _gamma_kl_sum(q, a0, b0, comp_mask, dim_mask) -> Array:
     return jnp.sum(jnp.where(comp_mask[:, None] & dim_mask[None, :], kl, 0.0))
 
 
+@jax.jit
 def elbo_terms(
     posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
 ) -> ELBOTerms:
@@ -364,10 +366,11 @@ def elbo_terms(
 
 
 def elbo(posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior) -> Array:
-    """F, the complete lower bound (scalar); see :func:`elbo_terms`."""
+    """F, the complete lower bound (scalar); see :func:`elbo_terms` (jitted)."""
     return elbo_terms(posterior, local, data, prior).total()
 
 
+@jax.jit
 def component_shares(
     posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
 ) -> Array:

@@ -61,9 +61,12 @@ print("time to", round(report["target_elbo"], 2), ":", report["time_to_target"])
 # %%
 fig, ax = plt.subplots(figsize=(7, 4))
 for method, trace in report["traces"].items():
-    ax.plot(trace["seconds"], trace["elbo"], label=method, lw=1)
+    keep = [i for i, t in enumerate(trace["seconds"]) if t > 0]  # log axis: drop the t = 0 start
+    ax.plot(
+        [trace["seconds"][i] for i in keep], [trace["elbo"][i] for i in keep], label=method, lw=1
+    )
 ax.axhline(report["target_elbo"], color="gray", ls=":", label="common target")
-ax.set_xscale("symlog", linthresh=1e-3)
+ax.set_xscale("log")
 lo = min(min(tr["elbo"][len(tr["elbo"]) // 10 :]) for tr in report["traces"].values())
 ax.set_ylim(lo, max(report["cavi_elbo"], *report["svi_elbo"].values()) + 5)
 ax.set_xlabel("wall-clock seconds (compilation excluded)")

@@ -85,9 +85,9 @@ idata = to_inference_data(
     history=history,
 )
 axes = az.plot_forest(
-    idata, var_names=["ard_precision"], combined=True, figsize=(6, 1 + 0.3 * S * d)
+    idata, var_names=["ard_precision"], combined=True, figsize=(7, 2 + 0.4 * S * d)
 )
-plt.gcf().savefig(FIGURES / "model_selection_ard_forest.png", dpi=100)
+plt.gcf().savefig(FIGURES / "model_selection_ard_forest.png", dpi=100, bbox_inches="tight")
 summary(idata, var_names=["ard_precision", "weights"])
 
 # %% [markdown]
@@ -114,11 +114,15 @@ def hinton(ax, matrix):
 post = out.fitted.posterior
 active = np.asarray(post.active, bool)
 loadings = np.asarray(post.loadings.mean)[active][:, :, :-1]  # (S, D, d_max)
-fig, axes = plt.subplots(1, loadings.shape[0], figsize=(1.2 * loadings.shape[0] + 1, 2.5))
-for s, ax in enumerate(np.atleast_1d(axes)):
+fig, axes = plt.subplots(
+    1, loadings.shape[0], figsize=(max(4.5, 1.2 * loadings.shape[0] + 1), 2.8), squeeze=False
+)
+for s, ax in enumerate(axes[0]):
     hinton(ax, loadings[s])
     ax.set_title(f"s={s}", fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
-fig.suptitle(f"E[Lambda_s] (rows: D={loadings.shape[1]}, columns: d_max={loadings.shape[2]})")
-fig.savefig(FIGURES / "model_selection_hinton.png", dpi=100)
+fig.suptitle(
+    f"E[Lambda_s]: rows D={loadings.shape[1]}, columns d_max={loadings.shape[2]}", fontsize=9
+)
+fig.savefig(FIGURES / "model_selection_hinton.png", dpi=100, bbox_inches="tight")

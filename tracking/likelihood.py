@@ -142,7 +142,7 @@ def capsule_distance(q, a, b, rho_a, rho_b):
     """Distance of points q (S, 2) to the nearest 2-D tapered capsule (P) -> (S,), 0 inside.
 
     Point-to-segment distance minus the radius interpolated at the closest point, clipped at 0.
-    Written with (P, 2) x (2, S) products and (P, S) element-wise terms, S innermost (about 2x
+    Written as (P, S) element-wise terms from expanded dot products, S innermost (about 2x
     faster on CPU than broadcasting (S, P, 2) differences), in coordinates centred on the
     samples' mean so that float32 keeps sub-pixel precision.
     """
@@ -151,8 +151,14 @@ def capsule_distance(q, a, b, rho_a, rho_b):
     a = a - centre
     d = b - centre - a  # (P, 2)
     len2 = jnp.sum(d * d, axis=-1) + _EPS  # (P,)
-    e = d @ q.T - jnp.sum(a * d, axis=-1)[:, None]  # (P, S): (q - a) . d
-    w2 = jnp.sum(q * q, axis=-1)[None, :] - 2.0 * (a @ q.T) + jnp.sum(a * a, axis=-1)[:, None]
+    qx, qy = q[None, :, 0], q[None, :, 1]  # (1, S)
+    # (P, S) products written element-wise, not as matmuls: no reduced-precision (TF32) dots
+    e = d[:, 0:1] * qx + d[:, 1:2] * qy - jnp.sum(a * d, axis=-1)[:, None]  # (q - a) . d
+    w2 = (
+        (qx * qx + qy * qy)
+        - 2.0 * (a[:, 0:1] * qx + a[:, 1:2] * qy)
+        + jnp.sum(a * a, axis=-1)[:, None]
+    )
     t = jnp.clip(e / len2[:, None], 0.0, 1.0)
     r2 = jnp.maximum(w2 - 2.0 * t * e + t * t * len2[:, None], 0.0)  # |q - a - t d|^2
     dist = jnp.sqrt(r2 + _EPS) - (rho_a[:, None] + t * (rho_b - rho_a)[:, None])

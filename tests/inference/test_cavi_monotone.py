@@ -18,7 +18,11 @@ from gcmfa.inference import cavi  # noqa: E402
 from gcmfa.inference import elbo as E  # noqa: E402
 from gcmfa.inference.posterior import QDirichlet, QGamma, QGaussian, QPoint, QRowGaussian  # noqa: E402
 
-F = jax.jit(E.elbo)
+
+def F(post, local, x, prior):
+    return E.elbo_terms(post, local, x, prior).total()  # jitted in elbo.py
+
+
 LOCAL = {"latents": cavi.update_latents, "assignments": cavi.update_assignments}
 REL_TOL = 1e-10  # F is ~1e2-1e3 nats; float64 rounding of F is ~1e-13 relative
 

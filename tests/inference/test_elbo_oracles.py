@@ -10,6 +10,8 @@
 4. The per-component shares F_s add up to the local part of F.
 """
 
+import functools
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -27,13 +29,18 @@ from gcmfa.models.gcmfa import gcmfa_model  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
 
 NUM_SAMPLES = 8000
-TERMS = jax.jit(E.elbo_terms)
+TERMS = E.elbo_terms  # jitted
+
+
+@functools.cache
+def _problem(noise_prior):
+    """S = 2 of K = 3 components, d = 2 of 3 dimensions, N = 40, after 3 CAVI sweeps."""
+    return make_problem(3, 2, 2, noise_prior=noise_prior, sweeps=3)
 
 
 @pytest.fixture(scope="module", params=[True, False], ids=["gamma-noise", "ml2-noise"])
 def problem(request):
-    """S = 2 of K = 3 components, d = 2 of 3 dimensions, N = 40, after 3 CAVI sweeps."""
-    return make_problem(3, 2, 2, noise_prior=request.param, sweeps=3)
+    return _problem(request.param)
 
 
 def test_masked_bound_equals_compact_bound(problem):
@@ -45,8 +52,13 @@ def test_masked_bound_equals_compact_bound(problem):
         np.testing.assert_allclose(float(a), float(b), rtol=1e-12, atol=1e-10, err_msg=name)
 
 
-def test_bound_equals_monte_carlo_elbo_of_the_numpyro_model(problem):
-    x, prior, state = problem
+@pytest.mark.parametrize(
+    "noise_prior", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["gamma", "ml2"]
+)
+def test_bound_equals_monte_carlo_elbo_of_the_numpyro_model(noise_prior):
+    """(The ML-II variant is slow-marked: it costs one more large compile; its noise handling is
+    also covered by the masking and quadrature tests.)"""
+    x, prior, state = _problem(noise_prior)
     post, loc = compact(state.posterior, state.local)
     f = float(TERMS(post, loc, x, prior).total())
     config = GCMFAConfig(2, 2, x.shape[1])
@@ -128,7 +140,7 @@ def test_local_part_matches_quadrature_at_fixed_parameters(problem):
 
 def test_component_shares_add_up_to_the_local_bound(problem):
     x, prior, state = problem
-    shares = np.asarray(jax.jit(E.component_shares)(state.posterior, state.local, x, prior))
+    shares = np.asarray(E.component_shares(state.posterior, state.local, x, prior))
     terms = TERMS(state.posterior, state.local, x, prior)
     local = (
         terms.expected_loglik

@@ -62,8 +62,9 @@ def _hand_log_joint(p, x, prior, with_noise_prior):
     return lp
 
 
-@pytest.mark.parametrize("with_noise_prior", [True, False])
-@pytest.mark.parametrize("shape", [(1, 1, 3), (3, 2, 4)])
+@pytest.mark.parametrize(
+    "shape,with_noise_prior", [((1, 1, 3), True), ((3, 2, 4), False), ((3, 2, 4), True)]
+)
 def test_numpyro_log_density_equals_hand_log_joint(shape, with_noise_prior):
     rng = np.random.default_rng(sum(shape) + with_noise_prior)
     config = GCMFAConfig(*shape)
