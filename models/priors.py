@@ -126,8 +126,19 @@ def default_prior(
       component means spread like the data.
     - ``centres``: N(0, I) on $\\kappa_s$: the global latent space is scaled to unit variance (LLE/PCA
       initialisation rescales to unit variance, Appendix).
-    - ``latent_precision``: Gamma(1, 0.1): the mean precision 10 puts a component's latent spread
-      at about a third of the unit-variance latent space, while shape 1 keeps it weak.
+    - ``latent_precision``: Gamma(1, 0.01): mean precision 100, i.e. a component's latent spread
+      ~0.1 of the unit-variance latent space (a strip of 1/S of a uniform unit-variance coordinate
+      has variance 1/S^2, so this matches S ~ 10), shape 1 keeping it weak. The rate is a
+      pseudo sum of squares added to every component's latent scatter; with the former rate 0.1
+      it pushed each component's latent spread up independently of its neighbours (the
+      per-component scale $\Lambda_s \to \Lambda_s/c$, $\Sigma_s \to c^2\Sigma_s$ is otherwise
+      nearly free), so the latent Gaussians grew into each other and $p(s \mid g)$ of Eq. 7 blended
+      the wrong components. Measured on the S-curve (noise 0.06, fixed S, d=2, isotropic noise,
+      initialised at the true coordinates, 300 sweeps): Eq. 7 reconstruction RMSE (x, h, z) vs the
+      clean points, sklearn N=800 S=10: rate 0.1 (0.147, 0.126, 0.088) -> 0.01 (0.061, 0.071,
+      0.053); Roweis N=1200 S=12: (0.194, 0.101, 0.090) -> (0.055, 0.061, 0.055), i.e. equal to
+      the hard-assignment reconstruction, and F was higher with 0.01 in both (rate 0.001: similar
+      errors, lower F).
     - ``noise_precision``: Gamma(1, 1e-3 * data variance) per dimension: mean precision
       1000 / variance, i.e. an expected noise standard deviation of ~3 % of the data's, shape 1
       so the data dominate after a handful of points.
@@ -151,7 +162,7 @@ def default_prior(
         ard=GammaPrior(shape=one, rate=one),
         means=GaussianPrior(mean=mean, precision=1.0 / var),
         centres=GaussianPrior(mean=jnp.zeros((), dtype), precision=one),
-        latent_precision=GammaPrior(shape=one, rate=jnp.asarray(0.1, dtype)),
+        latent_precision=GammaPrior(shape=one, rate=jnp.asarray(0.01, dtype)),
         noise_precision=GammaPrior(shape=one, rate=1e-3 * var),
     )
 

@@ -98,7 +98,8 @@ def compare(
 
     Keys: ``cavi_elbo``, ``cavi_seconds``, ``cavi_sweeps``, ``mc_elbo_at_cavi``, ``mc_elbo_se``,
     ``svi_elbo`` / ``svi_elbo_se`` / ``svi_seconds`` (per guide), ``svi_steps``, ``target_elbo``,
-    ``time_to_target`` (per method), ``speed_ratio`` (SVI time / CAVI time to the target, per guide),
+    ``time_to_target`` (per method), ``speed_ratio`` (SVI time / CAVI time to the target, per guide;
+    ``None`` with a ``target_note`` when the target is below the start, e.g. too few SVI steps),
     ``traces`` (per method: ``seconds`` and ``elbo``, at most 200 points), and the structure and
     sizes. Also ``_state`` / ``_svi_params`` (not JSON; popped by the command line) for plotting.
     """
@@ -168,6 +169,11 @@ def compare(
     out["target_elbo"] = target
     out["time_to_target"] = {m: time_to_reach(v, t, target) for m, (v, t) in smoothed.items()}
     t_cavi = out["time_to_target"]["cavi"]
+    if t_cavi == 0.0:
+        out["target_note"] = (
+            "the common target is below the shared start's F, so no time-to-target ratio; "
+            "run SVI for more steps"
+        )
     out["speed_ratio"] = {
         g: (out["time_to_target"][g] / t_cavi)
         if (t_cavi and out["time_to_target"][g] is not None)

@@ -29,6 +29,7 @@ from gcmfa.models.gcmfa import gcmfa_model  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
 
 NUM_SAMPLES = 8000
+CHUNK = 500
 TERMS = E.elbo_terms  # jitted
 
 
@@ -68,8 +69,11 @@ def test_bound_equals_monte_carlo_elbo_of_the_numpyro_model(noise_prior):
         log_p, _ = log_density(gcmfa_model, (x, config, prior), {}, draw)
         return log_p - log_q
 
-    keys = jax.random.split(jax.random.PRNGKey(0), NUM_SAMPLES)
-    vals = np.asarray(jax.jit(jax.vmap(one))(keys))
+    # chunks of CHUNK draws: one vmapped call over all draws hung XLA:CPU here (a futex deadlock
+    # seen twice with >= 8000 draws); chunks reuse one compiled function
+    batch = jax.jit(jax.vmap(one))
+    keys = jax.random.split(jax.random.PRNGKey(0), NUM_SAMPLES).reshape(-1, CHUNK, 2)
+    vals = np.concatenate([np.asarray(batch(k)) for k in keys])
     se = vals.std(ddof=1) / np.sqrt(NUM_SAMPLES)
     assert se < 0.5, se  # precise enough to catch a missing O(1) term
     assert abs(vals.mean() - f) < 5 * se, (vals.mean(), f, se)

@@ -63,7 +63,7 @@ def test_log_density_is_sum_of_site_log_probs():
         .sum()
         + dist.Normal(0.0, 1.0).log_prob(v["means"]).sum()
         + dist.Normal(0.0, 1.0).log_prob(v["centres"]).sum()
-        + dist.Gamma(1.0, 0.1).log_prob(v["latent_precision"]).sum()
+        + dist.Gamma(1.0, 0.01).log_prob(v["latent_precision"]).sum()
         + dist.Gamma(1.0, 1e-3).log_prob(v["noise_precision"]).sum()
         + jnp.log(v["weights"][s]).sum()
         + dist.Normal(v["centres"][s], 1.0 / jnp.sqrt(v["latent_precision"][s]))
