@@ -478,6 +478,7 @@ def select_structure(
     prune_dims: bool = True,
     select_components: bool = True,
     latent_source: str = "current",
+    tries_per_parent: int = 1,
     progress=None,
 ) -> SelectionResult:
     """Choose S by splits and deaths and d by ARD, accepting a split iff F rose (module doc).
@@ -495,6 +496,11 @@ def select_structure(
       select_components: ``False`` fits the initial structure only (fixed S).
       latent_source: the latent means a split proposal starts from: ``"current"`` (the
         converged q(g_n)) or ``"initial"`` (the LLE/PCA initialisation, again).
+      tries_per_parent: rejected splits (each with a fresh random direction) a component may have
+        in one pass before it counts as tried (step 5). 1 is Beal's rule. With few components,
+        a random direction often cuts along the long *flat* axis (the height of Roweis'
+        S-curve, 5 against a 1.2 arc per component at S = 8), the split is rejected, and with
+        S = 2 the search stops after two such draws (measured: S = 2, RMSE 0.69 on x).
       progress: optional callable ``progress(record)`` called after every step.
 
     Returns:
@@ -537,6 +543,7 @@ def select_structure(
     fit = _remove_dead(backend, fit, death_threshold, history, sweeps)
 
     tried: set[int] = set()
+    rejections: dict[int, int] = {}
     failures = 0
     splits_tried = splits_accepted = 0
     while select_components and failures < max_failures:
@@ -605,12 +612,15 @@ def select_structure(
             splits_accepted += 1
             if grew:
                 tried.clear()
+                rejections.clear()
                 failures = 0
             else:  # F rose but a death undid the split: no net growth, keep counting the pass
                 tried.add(parent)
                 failures += 1
         else:
-            tried.add(parent)
+            rejections[parent] = rejections.get(parent, 0) + 1
+            if rejections[parent] >= tries_per_parent:
+                tried.add(parent)
             failures += 1
 
     v, noise, rho, _ = backend.dim_variance(fit)
@@ -747,6 +757,7 @@ def fit_vbgcmfa(
     eigen_solver: str = "auto",
     latent_source: str = "current",
     noise: str = "diagonal",
+    tries_per_parent: int = 1,
     progress=None,
 ) -> FitOutput:
     """Fit the VBGCMFA with model selection (or a fixed structure) and package the result.
@@ -792,6 +803,7 @@ def fit_vbgcmfa(
         prune_dims=not fixed,
         select_components=not fixed,
         latent_source=latent_source,
+        tries_per_parent=tries_per_parent,
         progress=progress,
     )
     seconds = time.perf_counter() - t0

@@ -131,8 +131,8 @@ def default_prior(
       has variance 1/S^2, so this matches S ~ 10), shape 1 keeping it weak. The rate is a
       pseudo sum of squares added to every component's latent scatter; with the former rate 0.1
       it pushed each component's latent spread up independently of its neighbours (the
-      per-component scale $\Lambda_s \to \Lambda_s/c$, $\Sigma_s \to c^2\Sigma_s$ is otherwise
-      nearly free), so the latent Gaussians grew into each other and $p(s \mid g)$ of Eq. 7 blended
+      per-component scale $\\Lambda_s \\to \\Lambda_s/c$, $\\Sigma_s \\to c^2\\Sigma_s$ is otherwise
+      nearly free), so the latent Gaussians grew into each other and $p(s \\mid g)$ of Eq. 7 blended
       the wrong components. Measured on the S-curve (noise 0.06, fixed S, d=2, isotropic noise,
       initialised at the true coordinates, 300 sweeps): Eq. 7 reconstruction RMSE (x, h, z) vs the
       clean points, sklearn N=800 S=10: rate 0.1 (0.147, 0.126, 0.088) -> 0.01 (0.061, 0.071,

@@ -86,7 +86,6 @@ def _check_finite(data, where):
 
 def run_export(args: argparse.Namespace) -> int:
     from gcmfa.tracking import datasets, poses
-    from gcmfa.tracking.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
 
     src = args.source
     target = None if args.native_rate else datasets.TARGET_FPS
@@ -116,20 +115,7 @@ def run_export(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".npz":
         raise InputError(f"{out}: --out must end in .npz")
-    arrays = {
-        "pose": data.pose,
-        "heading": data.heading,
-        "pelvis": data.pelvis,
-        "markers": data.markers,
-        "marker_names": np.asarray(MARKER_NAMES),
-        "joint_names": np.asarray(JOINT_NAMES),
-        "pose_layout": np.asarray(json.dumps(pose_layout_json(args.heading_in_pose))),
-        "heading_in_pose": np.asarray(bool(args.heading_in_pose)),
-        "clip_index": data.clip_index,
-        "clip_ids": np.asarray(data.clip_ids),
-        "fps": data.fps,
-        **datasets.stack_skeletons(data.skeletons),
-    }
+    arrays = export_arrays(data, args.heading_in_pose)
     with atomic_file(out) as tmp:
         np.savez(tmp, **arrays)
     summary = {
@@ -148,3 +134,37 @@ def run_export(args: argparse.Namespace) -> int:
         print(f"wrote {out}: {summary['frames']} frames x {summary['pose_dim']} from "
               f"{summary['clips']} clip(s) at {summary['fps']} Hz")  # fmt: skip
     return 0
+
+
+def export_arrays(data, heading_in_pose: bool = False) -> dict:
+    """The arrays of a ``gcmfa data export`` file for an :class:`~gcmfa.tracking.datasets.ActionData`."""
+    from gcmfa.tracking import datasets
+    from gcmfa.tracking.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
+
+    args_heading = heading_in_pose
+    return {
+        "pose": data.pose,
+        "heading": data.heading,
+        "pelvis": data.pelvis,
+        "markers": data.markers,
+        "marker_names": np.asarray(MARKER_NAMES),
+        "joint_names": np.asarray(JOINT_NAMES),
+        "pose_layout": np.asarray(json.dumps(pose_layout_json(args_heading))),
+        "heading_in_pose": np.asarray(bool(args_heading)),
+        "clip_index": data.clip_index,
+        "clip_ids": np.asarray(data.clip_ids),
+        "fps": data.fps,
+        **datasets.stack_skeletons(data.skeletons),
+    }
+
+
+def export_action(action: str, split: str, path, heading_in_pose: bool = False) -> dict:
+    """Export an action's split to ``path`` (atomically) in the ``gcmfa data export`` format."""
+    from gcmfa.tracking import datasets
+
+    data = datasets.load_action(action, split, heading_in_pose=heading_in_pose)
+    _check_finite(data, f"{action}/{split}")
+    arrays = export_arrays(data, heading_in_pose)
+    with atomic_file(path) as tmp:
+        np.savez(tmp, **arrays)
+    return arrays

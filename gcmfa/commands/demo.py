@@ -62,7 +62,9 @@ def _stage_data(out: Path, quick: bool) -> dict:
 def _stage_scurve(out: Path, quick: bool, seed: int) -> dict:
     from gcmfa.experiments import scurve
 
-    result = scurve.run(out / "scurve", quick=quick)
+    # The S-curve's noise is isotropic by construction; a diagonal Psi would absorb the
+    # axis-aligned height coordinate (see gcmfa.experiments.scurve).
+    result = scurve.run(out / "scurve", quick=quick, noise_model="isotropic")
     print(scurve.format_table(result["table"]), flush=True)
     return {"table": result["table"], "figures": result["figures"]}
 

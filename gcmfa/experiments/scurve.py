@@ -135,14 +135,25 @@ def fit_method(
         seed=seed,
         noise=noise_model,
     )
+    # VBGCMFA initialisation (scurve-debug, measured on N=1200, noise 0.06, seeds 0-1, isotropic
+    # noise, short fits): "isomap" instead of the paper's LLE, whose d=3 embedding spreads the
+    # height over two coordinates or returns a harmonic (|Spearman| with height 0.58-0.87), so
+    # ARD kept d=3 in 4/4 runs; Isomap gives (t, height) at |Spearman| >= 0.98 and d=2 in 4/4.
+    # tries_per_parent=3: with a few components a random split direction often cuts along the
+    # flat height axis and Beal's once-per-pass rule stopped the search at S=2 (Roweis seed 1).
+    init = kwargs.pop("init", "isomap")
+    if method == "vbgcmfa":
+        opts.setdefault("tries_per_parent", kwargs.pop("tries_per_parent", 3))
     if quick:
-        opts.update(max_iter=150, tol=1e-5, max_failures=4)
+        # max_failures 12, not 4: with tries_per_parent=3, four consecutive rejections stopped
+        # Roweis seed 0 at S=5 (folded, RMSE x 0.40); 12 reach S=9, RMSE (0.053, 0.060, 0.053).
+        opts.update(max_iter=150, tol=1e-5, max_failures=12)
     opts.update(kwargs)
     if method == "vbgcmfa":
-        # split proposals restart q(g) from the LLE coordinates (measured better on the S-curve
+        # split proposals restart q(g) from the initial coordinates (measured better on the S-curve
         # than continuing from the converged, partly folded q(g) of the parent model)
         opts.setdefault("latent_source", "initial")
-        return fit_vbgcmfa(x, init="lle", **opts)
+        return fit_vbgcmfa(x, init=init, **opts)
     if method == "post-coordination":
         opts.pop("latent_source", None)
         return fit_post_coordination(x, **opts)
@@ -336,7 +347,7 @@ def run(
     """Run the experiment; write ``scurve.json`` and ``scurve_<generator>.png`` into ``out_dir``.
 
     ``quick`` (the demo): one seed, one generator, shorter fits. ``short_fits``: shorter fits
-    (150 sweeps per re-convergence, tol 1e-5, 4 failed splits) on all the seeds and generators.
+    (150 sweeps per re-convergence, tol 1e-5, 12 consecutive failed splits) on all the seeds and generators.
     """
     from gcmfa.atomic import atomic_file
 
@@ -377,3 +388,30 @@ def run(
         with atomic_file(path) as tmp:
             tmp.write_text(json.dumps(result, indent=1))
     return result
+
+
+def format_table(table: dict) -> str:
+    """Markdown Table 4 analogue: per generator and method, reconstruction RMSE per coordinate
+    against the noise-free points, mean (sd) over seeds, the ratio to the noise floor, and S, d."""
+    lines = [
+        "| generator | method | S | d | x | height | z | ratio to floor (x / h / z) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for gen, row in table.items():
+        floor = row["floor_vs_clean"]
+        for method in METHODS:
+            if method not in row:
+                continue
+            m = row[method]
+            cells = [
+                f"{mu:.4f} ({sd:.4f})"
+                for mu, sd in zip(m["rmse_vs_clean_mean"], m["rmse_vs_clean_sd"], strict=True)
+            ]
+            ratio = " / ".join(f"{r:.2f}" for r in m["ratio_to_floor_vs_clean"])
+            s = ", ".join(str(v) for v in m["num_components"])
+            d = ", ".join(str(v) for v in m["latent_dim"])
+            lines.append(f"| {gen} | {method} | {s} | {d} | {' | '.join(cells)} | {ratio} |")
+        lines.append(
+            f"| {gen} | noise floor | | | " + " | ".join(f"{f:.4f}" for f in floor) + " | 1 |"
+        )
+    return "\n".join(lines)

@@ -68,7 +68,7 @@ def test_post_coordination_reconstructs_better_than_pca():
 
 @pytest.mark.slow
 def test_vbgcmfa_small_fit_reconstructs_better_than_pca():
-    """Known failure at the time of writing: 0.26 against PCA-2D's 0.34 (see the report)."""
+    """A small VBGCMFA fit (LLE init, S = 8, d = 2) reconstructs better than 2-D PCA."""
     from gcmfa.inference.selection import fit_vbgcmfa
 
     noisy, clean, _ = S.make_data("sklearn", 400, SIGMA, seed=0)
