@@ -208,7 +208,6 @@ def test_read_mask_errors(tmp_path, clean):
 def test_full_size_real_clip_truth_ranks_best(tmp_path):
     """Full size (640 x 480), a real clip rendered by `gcmfa render` with realistic noise: the
     ground-truth pose ranks in the best 3% of 500 pose-space perturbations on every frame."""
-    from pathlib import Path
 
     from gcmfa.cli import main
     from gcmfa.tracking import sequence as sq
@@ -216,10 +215,7 @@ def test_full_size_real_clip_truth_ranks_best(tmp_path):
     from gcmfa.tracking.track import sequence_skeleton
 
     clip = "cmu_bvh_daz_subset/07/07_11.bvh"
-    roots = [data_root(), Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"]
-    root = next((r for r in roots if (r / clip).exists()), None)
-    if root is None:
-        pytest.skip("clip not available")
+    root = data_root()
     out = tmp_path / "seq"
     args = ["render", str(root / clip), "--out", str(out), "--frames", "0:60", "--seed", "1"]
     assert main(args + ["--noise", "realistic"]) == 0

@@ -19,10 +19,9 @@ CLIP = "cmu_bvh_daz_subset/07/07_11.bvh"
 def _data_root() -> Path:
     from gcmfa.tracking.datasets import data_root
 
-    for root in (data_root(), REPO / "data" / "mocap", REPO.parent / "shared" / "data" / "mocap"):
-        if (root / CLIP).exists():
-            return root
-    pytest.skip(f"mocap clip {CLIP} not found under the data root")
+    root = data_root()
+    assert (root / CLIP).exists(), f"mocap clip {CLIP} missing under {root}"
+    return root
 
 
 def _clip() -> Path:

@@ -14,11 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from gcmfa.models.types import GCMFAParams
+from gcmfa.tracking.datasets import data_root  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[2] / "data" / "mocap"
-if not DATA.exists():
-    DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"
-WALK = DATA / "cmu_bvh_daz_subset" / "07"
+WALK = data_root() / "cmu_bvh_daz_subset" / "07"
 
 
 @functools.cache
