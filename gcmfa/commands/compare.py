@@ -38,16 +38,11 @@ def add_parser(subparsers) -> None:
 
 
 def _validate(args) -> list[str]:
-    if (args.components is None) != (args.latent_dim is None):
-        raise InputError("--components and --latent-dim: give both (fixed structure) or neither")
-    for name in ("components", "latent_dim", "steps", "max_iter", "particles"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise InputError(f"--{name.replace('_', '-')}: must be a positive integer, got {value}")
+    from gcmfa.commands.fit import validate_structure_args
+
+    validate_structure_args(args, ("components", "latent_dim", "steps", "max_iter", "particles"))
     if not args.lr > 0:
         raise InputError(f"--lr: must be positive, got {args.lr}")
-    if not args.tol > 0:
-        raise InputError(f"--tol: must be positive, got {args.tol}")
     from gcmfa.inference.svi import GUIDES
 
     guides = [g.strip() for g in args.guides.split(",") if g.strip()]

@@ -202,15 +202,25 @@ def add_parser(subparsers) -> None:
     r.set_defaults(func=run_reconstruct)
 
 
-def _validate_structure(args) -> None:
+def validate_structure_args(args, positive_ints: tuple[str, ...]) -> None:
+    """Check --components/--latent-dim (both or neither), positive integers and a positive --tol.
+
+    Shared by ``gcmfa fit`` and ``gcmfa compare``.
+    """
     if (args.components is None) != (args.latent_dim is None):
         raise InputError("--components and --latent-dim: give both (fixed structure) or neither")
-    for name in ("max_components", "max_latent_dim", "components", "latent_dim", "max_iter"):
+    for name in positive_ints:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise InputError(f"--{name.replace('_', '-')}: must be a positive integer, got {value}")
     if not args.tol > 0:
         raise InputError(f"--tol: must be positive, got {args.tol}")
+
+
+def _validate_structure(args) -> None:
+    validate_structure_args(
+        args, ("max_components", "max_latent_dim", "components", "latent_dim", "max_iter")
+    )
 
 
 def run_fit(args) -> int:
