@@ -203,7 +203,37 @@ def isotropic_noise_step(state, x, prior: GCMFAPrior, config: GCMFAConfig):
     return CAVIState(post, local, f, state.step + 1)
 
 
-class GCMFABackend:
+class _Backend:
+    """What both backends share: the data and prior in one dtype, the noise model, the stopping rule."""
+
+    def __init__(
+        self,
+        x,
+        config: GCMFAConfig,
+        prior: GCMFAPrior | None = None,
+        *,
+        dtype=None,
+        max_iter: int = 500,
+        tol: float = 1e-6,
+        noise: str = "diagonal",
+    ):
+        if noise not in NOISE_MODELS:
+            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+        self.noise = noise
+        self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+        self.x = jnp.asarray(x, self.dtype)
+        self.config = config
+        if prior is None:
+            prior = default_prior(x, config.latent_dim, dtype=self.dtype)
+        prior = self._adapt_prior(prior)
+        self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), prior)
+        self.max_iter, self.tol = max_iter, tol
+
+    def _adapt_prior(self, prior: GCMFAPrior) -> GCMFAPrior:
+        return prior
+
+
+class GCMFABackend(_Backend):
     """The VBGCMFA, fitted by CAVI (:mod:`gcmfa.inference.cavi`).
 
     ``noise="diagonal"`` (the paper's shared diagonal $\\Psi$, with the prior's noise factor) or
@@ -225,20 +255,12 @@ class GCMFABackend:
     ):
         from gcmfa.inference import cavi
 
-        if noise not in NOISE_MODELS:
-            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
         self._cavi = cavi
-        self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-        self.x = jnp.asarray(x, self.dtype)
-        self.config = config
-        self.prior = (
-            prior if prior is not None else default_prior(x, config.latent_dim, dtype=self.dtype)
-        )
-        self.noise = noise
-        if noise == "isotropic":
-            self.prior = self.prior._replace(noise_precision=None)
-        self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.prior)
-        self.max_iter, self.tol = max_iter, tol
+        super().__init__(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
+
+    def _adapt_prior(self, prior: GCMFAPrior) -> GCMFAPrior:
+        # Psi = sigma^2 I is an ML-II point estimate (isotropic_noise_step), not a VB factor.
+        return prior._replace(noise_precision=None) if self.noise == "isotropic" else prior
 
     def _fit_isotropic(self, state) -> Fit:
         from gcmfa.inference.elbo import elbo
@@ -337,7 +359,7 @@ class GCMFABackend:
         return v, noise, rho, per
 
 
-class VBMFABackend:
+class VBMFABackend(_Backend):
     """Beal's VBMFA (:mod:`gcmfa.inference.vbmfa`): no coordination, local z ~ N(0, I)."""
 
     name = "vbmfa"
@@ -355,24 +377,14 @@ class VBMFABackend:
     ):
         from gcmfa.inference import vbmfa
 
-        if noise not in NOISE_MODELS:
-            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
         self._vb = vbmfa
-        self.noise = noise
-        self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
-        self.x = jnp.asarray(x, self.dtype)
-        self.config = config
+        super().__init__(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
         self.vconfig = vbmfa.VBMFAConfig(
             config.num_components,
             config.latent_dim,
             config.obs_dim,
             isotropic_noise=noise == "isotropic",
         )
-        self.prior = (
-            prior if prior is not None else default_prior(x, config.latent_dim, dtype=self.dtype)
-        )
-        self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.prior)
-        self.max_iter, self.tol = max_iter, tol
 
     def fit(self, resp, latent_mean=None, latent_cov=None, active=None, active_dims=None) -> Fit:
         resp = jnp.asarray(resp, self.dtype)
