@@ -2,6 +2,7 @@
 
     python bench/scurve.py [--quick] [--seeds 0 1 2 3 4] [--generators roweis sklearn]
                            [--noise-model diagonal|isotropic] [--out bench/results]
+    python bench/scurve.py --format bench/results/scurve_isotropic/scurve.json
 
 Writes ``<out>/scurve[_<noise-model>].json`` and ``scurve_<generator>.png`` (see
 :mod:`gcmfa.experiments.scurve`). Bounds are compared in float64 (x64 enabled here).
@@ -31,7 +32,14 @@ def main(argv=None) -> int:
     p.add_argument("--max-components", type=int, default=16)
     p.add_argument("--max-latent-dim", type=int, default=3)
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
+    p.add_argument("--format", metavar="JSON", help="print the Table 4 analogues of a result file")
     args = p.parse_args(argv)
+    if args.format:
+        table = json.loads(Path(args.format).read_text())["table"]
+        for kind in ("vs_clean", "vs_noisy"):
+            print(f"reconstruction {kind.replace('_', ' ')} points\n")
+            print(scurve.format_table(table, kind) + "\n")
+        return 0
     out = Path(args.out) / f"scurve_{args.noise_model}"
 
     def progress(res):

@@ -175,6 +175,8 @@ def fit_post_coordination(
     n_neighbors: int = 12,
     eigen_solver: str = "auto",
     noise: str = "diagonal",
+    tries_per_parent: int = 1,
+    split_axes: int = 0,
     progress=None,
     **_unused,
 ):
@@ -186,6 +188,8 @@ def fit_post_coordination(
     $\\|E[\\Lambda_{s,:j}]\\|^2$ (local $z \\sim N(0, I)$) against the mean noise variance. Each
     component contributes its d largest columns as local coordinates to the alignment.
     ``init`` only names the k-means space of fixed-S starts (VBMFA has no global coordinates).
+    ``tries_per_parent`` and ``split_axes`` set the split search as for the VBGCMFA (defaults:
+    Beal's rule).
 
     Returns:
       :class:`gcmfa.inference.selection.FitOutput`; ``fitted.params`` has full (S, d, d) latent
@@ -232,6 +236,8 @@ def fit_post_coordination(
         ard_threshold=ard_threshold,
         prune_dims=False,
         select_components=not fixed,
+        tries_per_parent=tries_per_parent,
+        split_axes=split_axes,
         progress=progress,
     )
     st = result.fit.state

@@ -29,7 +29,8 @@ The procedure (paper Sect. 5.1.1; DESIGN §4; Beal's VBMFA birth/death, notes/mo
    identified) are what matter. An $E[\\rho]$-ratio rule (e.g. $10^3\\times$ the smallest) cannot work
    with the default Gamma(1, 1) ARD prior: $E[\\rho_{sj}] = (a^* + D/2)/(b^* + \\dots) \\le a^* + D/2$,
    so a dead column's precision saturates at about 2.5 for D = 3. E[rho] is still recorded in the
-   history. Inactive dimensions are then masked (``active_dims``) and the fit re-converged.
+   history. Inactive dimensions are then masked (``active_dims``) and the fit re-converged; if a
+   dimension was masked, the split search resumes at the pruned structure (steps 2-6 again).
 
 Every step appends a record to an auditable history (:class:`Record`): the proposal, its parent
 and child slots, F before and after, whether it was accepted, S and d.
@@ -60,7 +61,7 @@ NOISE_MODELS = ("diagonal", "isotropic")
 
 @jax.jit
 def split_component(
-    key: Array, resp: Array, x: Array, means: Array, covariances: Array, parent, child
+    key: Array, resp: Array, x: Array, means: Array, covariances: Array, parent, child, axis=-1
 ) -> tuple[Array, Array]:
     """Beal's birth: hard-partition component ``parent``'s responsibilities into slot ``child``.
 
@@ -71,16 +72,21 @@ def split_component(
       means: (K, D) component means $E[\\mu_s]$.
       covariances: (K, D, D) local covariances ($\\Lambda_s \\Sigma_s \\Lambda_s^T + \\Psi$).
       parent, child: slot indices (int scalars; the child slot must be inactive).
+      axis: -1 for Beal's random direction $\\delta \\sim N(0, \\text{cov}_s)$; k >= 0 for the
+        k-th principal axis of $\\text{cov}_s$ (decreasing variance).
 
     Returns:
       ``(new_resp (N, K), delta (D,))``: the parent keeps the points with
-      $\\delta^T(x_n - \\mu_s) \\le 0$, the child takes the others; $\\delta \\sim N(0, \\text{cov}_s)$.
+      $\\delta^T(x_n - \\mu_s) \\le 0$, the child takes the others.
     """
     cov = covariances[parent]
     chol = jnp.linalg.cholesky(
         cov + 1e-9 * jnp.trace(cov) * jnp.eye(cov.shape[-1], dtype=cov.dtype)
     )
-    delta = chol @ jax.random.normal(key, (cov.shape[-1],), cov.dtype)
+    random = chol @ jax.random.normal(key, (cov.shape[-1],), cov.dtype)
+    _, vecs = jnp.linalg.eigh(cov)
+    principal = vecs[:, ::-1][:, jnp.clip(axis, 0, cov.shape[-1] - 1)]
+    delta = jnp.where(axis < 0, random, principal)
     side = (x - means[parent]) @ delta > 0  # (N,)
     r_parent = resp[:, parent]
     new = resp.at[:, child].set(jnp.where(side, r_parent, 0.0))
@@ -477,6 +483,45 @@ def _remove_dead(backend, fit: Fit, threshold: float, history: list, counter: li
     return fit
 
 
+def _ard_prune(backend, fit: Fit, threshold, death_threshold, history, sweeps, log, enabled):
+    """Step 6: mask the dimensions the ARD rule reads as inactive and re-converge.
+
+    Returns ``(fit, dims, (v, noise, rho), changed)``: the (pruned) fit, the dimensions the rule
+    keeps, the rule's inputs, and whether a dimension was masked.
+    """
+    v, noise, rho, _ = backend.dim_variance(fit)
+    current = backend.active_dims(fit)
+    dims = active_dimensions(v, noise, threshold) & current
+    if not (enabled and backend.name == "vbgcmfa" and dims.any() and (dims != current).any()):
+        return fit, dims, (v, noise, rho), False
+    t0 = time.perf_counter()
+    before = fit.elbo
+    lat_mean, lat_cov = backend.latent(fit)
+    pruned = backend.fit(
+        backend.resp(fit), lat_mean, lat_cov, jnp.asarray(backend.active(fit)), jnp.asarray(dims)
+    )
+    sweeps[0] += len(pruned.trace) - 1
+    pruned = _remove_dead(backend, pruned, death_threshold, history, sweeps)
+    log(
+        Record(
+            len(history),
+            "prune_dims",
+            None,
+            None,
+            before,
+            pruned.elbo,
+            True,
+            int(backend.active(pruned).sum()),
+            int(dims.sum()),
+            len(pruned.trace) - 1,
+            time.perf_counter() - t0,
+            note=f"v_j={np.round(v, 6).tolist()} noise={noise:.6g} "
+            f"E[rho_j]={np.round(rho, 4).tolist()} kept={dims.tolist()}",
+        )
+    )
+    return pruned, dims, (v, noise, rho), True
+
+
 def select_structure(
     backend,
     init_resp,
@@ -491,6 +536,8 @@ def select_structure(
     select_components: bool = True,
     latent_source: str = "current",
     tries_per_parent: int = 1,
+    split_axes: int = 0,
+    search_after_pruning: bool = True,
     progress=None,
 ) -> SelectionResult:
     """Choose S by splits and deaths and d by ARD, accepting a split iff F rose (module doc).
@@ -513,6 +560,20 @@ def select_structure(
         a random direction often cuts along the long *flat* axis (the height of Roweis'
         S-curve, 5 against a 1.2 arc per component at S = 8), the split is rejected, and with
         S = 2 the search stops after two such draws (measured: S = 2, RMSE 0.69 on x).
+      split_axes: the first ``split_axes`` tries of a parent in a pass split along its local
+        principal axes (largest variance first); later tries draw Beal's random direction. 0 is
+        Beal's rule. Why: a random $\\delta \\sim N(0, \\text{cov}_s)$ mostly points along the
+        longest axis, and on a strip-like component (Roweis' S-curve: height 5 against a 1.2
+        arc per component at S = 8) cutting across the long flat axis never raises F, so the
+        search stops before the curvature is covered.
+      search_after_pruning: when the final ARD pruning masks a dimension, resume the split search
+        at the pruned structure (and prune again when it stops). Why: a dimension the rule reads
+        as dead still costs its share of the bound in every component, so splits judged at
+        d_max pay for it and the search stops early (measured, sklearn S-curve seed 1, d_max = 3:
+        the pruning alone raised F by 142 nats at S = 10; the resumed search reached S = 12 and
+        removed a fold, z RMSE 0.093 -> 0.047). Pruning *inside* the search, after every split,
+        was tried and rejected: at small S the poorly fitted noise inflates the rule's threshold
+        and it pruned Roweis' S-curve to d = 1 at S = 4, a trap the splits cannot leave.
       progress: optional callable ``progress(record)`` called after every step.
 
     Returns:
@@ -554,120 +615,103 @@ def select_structure(
     )
     fit = _remove_dead(backend, fit, death_threshold, history, sweeps)
 
-    tried: set[int] = set()
-    rejections: dict[int, int] = {}
-    failures = 0
     splits_tried = splits_accepted = 0
-    while select_components and failures < max_failures:
-        active = backend.active(fit)
-        if active.all():
-            break  # capacity full
-        resp = backend.resp(fit)
-        mass = np.asarray(jnp.sum(resp, axis=0))
-        candidates = active & (mass >= 2 * death_threshold)
-        candidates[list(tried)] = False
-        if not candidates.any():
-            break  # a full pass over the components without an accepted split
-        key, k_parent, k_dir = jax.random.split(key, 3)
-        scores = backend.scores(fit)
-        parent = choose_parent(k_parent, scores, candidates, omega)
-        child = int(np.flatnonzero(~active)[0])
-        t0 = time.perf_counter()
-        new_resp, _ = split_component(
-            k_dir, resp, backend.x, backend.means(fit), backend.covariances(fit), parent, child
-        )
-        splits_tried += 1
-        new_mass = np.asarray(jnp.sum(new_resp, axis=0))
-        new_active = active.copy()
-        new_active[child] = True
-        before = fit.elbo
-        if min(new_mass[parent], new_mass[child]) < death_threshold:
-            accepted, after, n_it, note = False, float("nan"), 0, "degenerate split"
-        else:
-            if latent_source == "initial" or init_latent is None:
-                lat_mean, lat_cov = init_latent, None
-            else:
-                lat_mean, lat_cov = backend.latent(fit)
-            cand = backend.fit(
-                new_resp,
-                lat_mean,
-                lat_cov,
-                jnp.asarray(new_active),
-                jnp.asarray(backend.active_dims(fit)),
-            )
-            sweeps[0] += len(cand.trace) - 1
-            n_it = len(cand.trace) - 1
-            sub: list[Record] = []
-            cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
-            after = cand.elbo
-            accepted = bool(np.isfinite(after) and after > before)
-            note = f"{len(sub)} death(s) during re-convergence" if sub else ""
-        log(
-            Record(
-                len(history),
-                "split",
+    # Search phases: split until the search stops, prune by the ARD rule, and, if that masked a
+    # dimension, search again at the pruned structure (``search_after_pruning``).
+    for _phase in range(d_cap + 1):
+        tried: set[int] = set()
+        rejections: dict[int, int] = {}
+        failures = 0
+        while select_components and failures < max_failures:
+            active = backend.active(fit)
+            if active.all():
+                break  # capacity full
+            resp = backend.resp(fit)
+            mass = np.asarray(jnp.sum(resp, axis=0))
+            candidates = active & (mass >= 2 * death_threshold)
+            candidates[list(tried)] = False
+            if not candidates.any():
+                break  # a full pass over the components without an accepted split
+            key, k_parent, k_dir = jax.random.split(key, 3)
+            scores = backend.scores(fit)
+            parent = choose_parent(k_parent, scores, candidates, omega)
+            child = int(np.flatnonzero(~active)[0])
+            t0 = time.perf_counter()
+            tries = rejections.get(parent, 0)
+            new_resp, _ = split_component(
+                k_dir,
+                resp,
+                backend.x,
+                backend.means(fit),
+                backend.covariances(fit),
                 parent,
                 child,
-                before,
-                after,
-                accepted,
-                int((backend.active(cand) if accepted else active).sum()),
-                int(np.sum(backend.active_dims(fit))),
-                n_it,
-                time.perf_counter() - t0,
-                note=note,
+                tries if tries < split_axes else -1,
             )
-        )
-        if accepted:
-            grew = backend.active(cand).sum() > active.sum()
-            fit = cand
-            splits_accepted += 1
-            if grew:
-                tried.clear()
-                rejections.clear()
-                failures = 0
-            else:  # F rose but a death undid the split: no net growth, keep counting the pass
-                tried.add(parent)
+            splits_tried += 1
+            new_mass = np.asarray(jnp.sum(new_resp, axis=0))
+            new_active = active.copy()
+            new_active[child] = True
+            before = fit.elbo
+            if min(new_mass[parent], new_mass[child]) < death_threshold:
+                accepted, after, n_it, note = False, float("nan"), 0, "degenerate split"
+            else:
+                if latent_source == "initial" or init_latent is None:
+                    lat_mean, lat_cov = init_latent, None
+                else:
+                    lat_mean, lat_cov = backend.latent(fit)
+                cand = backend.fit(
+                    new_resp,
+                    lat_mean,
+                    lat_cov,
+                    jnp.asarray(new_active),
+                    jnp.asarray(backend.active_dims(fit)),
+                )
+                sweeps[0] += len(cand.trace) - 1
+                n_it = len(cand.trace) - 1
+                sub: list[Record] = []
+                cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
+                after = cand.elbo
+                accepted = bool(np.isfinite(after) and after > before)
+                note = f"{len(sub)} death(s) during re-convergence" if sub else ""
+            log(
+                Record(
+                    len(history),
+                    "split",
+                    parent,
+                    child,
+                    before,
+                    after,
+                    accepted,
+                    int((backend.active(cand) if accepted else active).sum()),
+                    int(np.sum(backend.active_dims(fit))),
+                    n_it,
+                    time.perf_counter() - t0,
+                    note=note,
+                )
+            )
+            if accepted:
+                grew = backend.active(cand).sum() > active.sum()
+                fit = cand
+                splits_accepted += 1
+                if grew:
+                    tried.clear()
+                    rejections.clear()
+                    failures = 0
+                else:  # F rose but a death undid the split: no net growth, keep counting the pass
+                    tried.add(parent)
+                    failures += 1
+            else:
+                rejections[parent] = rejections.get(parent, 0) + 1
+                if rejections[parent] >= tries_per_parent:
+                    tried.add(parent)
                 failures += 1
-        else:
-            rejections[parent] = rejections.get(parent, 0) + 1
-            if rejections[parent] >= tries_per_parent:
-                tried.add(parent)
-            failures += 1
 
-    v, noise, rho, _ = backend.dim_variance(fit)
-    dims = active_dimensions(v, noise, ard_threshold) & backend.active_dims(fit)
-    if prune_dims and backend.name == "vbgcmfa" and not dims.all() and dims.any():
-        t0 = time.perf_counter()
-        before = fit.elbo
-        lat_mean, lat_cov = backend.latent(fit)
-        pruned = backend.fit(
-            backend.resp(fit),
-            lat_mean,
-            lat_cov,
-            jnp.asarray(backend.active(fit)),
-            jnp.asarray(dims),
+        fit, dims, (v, noise, rho), changed = _ard_prune(
+            backend, fit, ard_threshold, death_threshold, history, sweeps, log, prune_dims
         )
-        sweeps[0] += len(pruned.trace) - 1
-        pruned = _remove_dead(backend, pruned, death_threshold, history, sweeps)
-        log(
-            Record(
-                len(history),
-                "prune_dims",
-                None,
-                None,
-                before,
-                pruned.elbo,
-                True,
-                int(backend.active(pruned).sum()),
-                int(dims.sum()),
-                len(pruned.trace) - 1,
-                time.perf_counter() - t0,
-                note=f"v_j={np.round(v, 6).tolist()} noise={noise:.6g} "
-                f"E[rho_j]={np.round(rho, 4).tolist()} kept={dims.tolist()}",
-            )
-        )
-        fit = pruned
+        if not (changed and search_after_pruning and select_components):
+            break
     v_final, noise_final, _, per = backend.dim_variance(fit)
     comp_dims = np.sum(per > ard_threshold * noise_final, axis=1)[backend.active(fit)]
     return SelectionResult(
@@ -770,6 +814,7 @@ def fit_vbgcmfa(
     latent_source: str = "current",
     noise: str = "diagonal",
     tries_per_parent: int = 1,
+    split_axes: int = 0,
     progress=None,
 ) -> FitOutput:
     """Fit the VBGCMFA with model selection (or a fixed structure) and package the result.
@@ -816,6 +861,7 @@ def fit_vbgcmfa(
         select_components=not fixed,
         latent_source=latent_source,
         tries_per_parent=tries_per_parent,
+        split_axes=split_axes,
         progress=progress,
     )
     seconds = time.perf_counter() - t0

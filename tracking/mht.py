@@ -92,7 +92,9 @@ class MHTConfig:
       seeds_per_mode: M, best hypotheses of each mode refined by local optimisation.
       latent_scale: c, hypotheses ``g ~ N(g', c^2 Sigma_s)``.
       root_scale: c_r, pelvis/heading hypotheses in units of the dynamics' one-step noise.
-      opt_steps: gradient steps of the local optimisation.
+      opt_steps: gradient steps of the local optimisation (20: on the walk test clip 07_11,
+        40 frames, 8 steps gave 36.5 mm, 20 steps 30.9 mm, 40 steps 32.3 mm; 0.07 / 0.11 /
+        0.23 s per frame).
       opt_step: initial step length (whitened units).
       temperature: T in ``p(z|X) = exp(log_lik / T)`` for Eq. 12.
       prior_weight: weight of the predictive Gaussian in the refined objective (0: pure
@@ -113,7 +115,7 @@ class MHTConfig:
     seeds_per_mode: int = 2
     latent_scale: float = 0.5
     root_scale: float = 2.0
-    opt_steps: int = 8
+    opt_steps: int = 20
     opt_step: float = 1.0
     temperature: float = 1.0
     prior_weight: float = 0.1

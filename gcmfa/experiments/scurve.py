@@ -390,28 +390,36 @@ def run(
     return result
 
 
-def format_table(table: dict) -> str:
+def format_table(table: dict, kind: str = "vs_clean") -> str:
     """Markdown Table 4 analogue: per generator and method, reconstruction RMSE per coordinate
-    against the noise-free points, mean (sd) over seeds, the ratio to the noise floor, and S, d."""
+    against the noise-free points (``kind="vs_clean"``) or the noisy training points
+    (``"vs_noisy"``, Table 4's own comparison), mean (sd) over seeds, the ratio to the matching
+    noise floor per coordinate and overall, and S, d per seed."""
     lines = [
-        "| generator | method | S | d | x | height | z | ratio to floor (x / h / z) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| generator | method | S | d | x | height | z | ratio to floor (x / h / z) | overall ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for gen, row in table.items():
-        floor = row["floor_vs_clean"]
+        floor = row[f"floor_{kind}"]
         for method in METHODS:
             if method not in row:
                 continue
             m = row[method]
             cells = [
                 f"{mu:.4f} ({sd:.4f})"
-                for mu, sd in zip(m["rmse_vs_clean_mean"], m["rmse_vs_clean_sd"], strict=True)
+                for mu, sd in zip(m[f"rmse_{kind}_mean"], m[f"rmse_{kind}_sd"], strict=True)
             ]
-            ratio = " / ".join(f"{r:.2f}" for r in m["ratio_to_floor_vs_clean"])
+            ratio = " / ".join(f"{r:.2f}" for r in m[f"ratio_to_floor_{kind}"])
+            overall = np.sqrt(np.mean(np.square(m[f"rmse_{kind}_mean"])))
             s = ", ".join(str(v) for v in m["num_components"])
             d = ", ".join(str(v) for v in m["latent_dim"])
-            lines.append(f"| {gen} | {method} | {s} | {d} | {' | '.join(cells)} | {ratio} |")
+            lines.append(
+                f"| {gen} | {method} | {s} | {d} | {' | '.join(cells)} | {ratio} "
+                f"| {overall / row[f'floor_overall_{kind}']:.2f} |"
+            )
         lines.append(
-            f"| {gen} | noise floor | | | " + " | ".join(f"{f:.4f}" for f in floor) + " | 1 |"
+            f"| {gen} | noise floor | | | "
+            + " | ".join(f"{f:.4f}" for f in floor)
+            + f" | 1 | 1 ({row[f'floor_overall_{kind}']:.4f}) |"
         )
     return "\n".join(lines)

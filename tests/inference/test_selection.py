@@ -114,7 +114,8 @@ def test_history_audit(recovery):
     splits = [r for r in history if r.proposal == "split"]
     assert len(splits) == out.summary["splits_tried"] >= 2
     for r in splits:
-        assert r.accepted == (np.isfinite(r.elbo_after) and r.elbo_after > r.elbo_before)
+        rose = np.isfinite(r.elbo_after) and r.elbo_after > r.elbo_before
+        assert r.accepted == rose
     accepted = [r for r in history if r.accepted and r.proposal == "split"]
     assert len(accepted) == out.summary["splits_accepted"] >= 2
     # the bound of the kept model only ever rises along accepted splits
@@ -122,3 +123,32 @@ def test_history_audit(recovery):
     assert np.all(np.diff(path) > 0)
     # the saved history is JSON-able and matches
     assert out.fitted.history[0]["proposal"] == "initial"
+
+
+def test_search_resumes_after_ard_pruning(recovery):
+    # d_max = 5: the first pruning comes before a split proposal, and every split after a pruning
+    # is judged at the pruned structure
+    _, _, _, out = recovery
+    history = out.selection.history
+    prunes = [i for i, r in enumerate(history) if r.proposal == "prune_dims"]
+    assert prunes and history[prunes[0]].latent_dim < 5
+    assert history[prunes[0]].elbo_after > history[prunes[0]].elbo_before
+    later = [i for i, r in enumerate(history) if r.proposal == "split" and i > prunes[0]]
+    assert later
+    for i in later:
+        last = max(j for j in prunes if j < i)
+        assert history[i].latent_dim == history[last].latent_dim
+
+
+def test_split_along_a_principal_axis():
+    key = jax.random.PRNGKey(3)
+    x = jax.random.normal(key, (400, 3)) * jnp.array([3.0, 1.0, 0.2])
+    resp = jnp.zeros((400, 2)).at[:, 0].set(1.0)
+    cov = jnp.stack([jnp.cov(x.T), jnp.eye(3)])
+    means = jnp.zeros((2, 3))
+    for axis, expect in ((0, 0), (1, 1)):
+        new, delta = split_component(key, resp, x, means, cov, 0, 1, axis)
+        assert abs(float(delta[expect])) > 0.99 * float(jnp.linalg.norm(delta))
+        np.testing.assert_array_equal(np.asarray(new[:, 1] > 0), np.asarray(x @ delta > 0))
+    _, delta = split_component(key, resp, x, means, cov, 0, 1, -1)  # Beal's random draw
+    assert abs(float(delta[0])) < 0.999 * float(jnp.linalg.norm(delta))
