@@ -16,6 +16,10 @@ an ``active`` mask, so shapes never change). One frame, all in one jitted call:
    ``s = argmax_s p(s | g')`` (Algorithm 2 (1): "samples of g are drawn around the modes ...
    based on the covariance matrix of each cluster"), ``P ~ N(P', (c_r q_P)^2)``,
    ``heading ~ N(h', (c_r q_h)^2)``; the first sample of each mode is the prediction itself.
+   That is ``latent_spread="cluster"``; the default ``"motion"`` draws ``g ~ N(g', c^2 diag(m^2))``
+   with ``m`` the rms one-frame change of g in the training clips instead, because the cluster
+   covariances shrink as S grows and the search then cannot follow the motion (measured, see
+   :class:`MHTConfig`). The initial cluster search (below) still uses ``Sigma_s``.
    Each is mapped by f_g->x (Eq. 7), posed, projected and scored by the shared chamfer likelihood.
 2. *Likelihood modes* (Algorithm 2 (2)). The ``seeds_per_mode`` best hypotheses of each mode are
    refined by local optimisation of ``J = log p(z|X)/T + prior_weight log N(X; X', spread^2)``
@@ -91,6 +95,12 @@ class MHTConfig:
       hypotheses_per_mode: H, samples per mode per frame.
       seeds_per_mode: M, best hypotheses of each mode refined by local optimisation.
       latent_scale: c, hypotheses ``g ~ N(g', c^2 Sigma_s)``.
+      latent_spread: ``"cluster"`` (Algorithm 2: the covariance of the mode's cluster) or
+        ``"motion"`` (``g ~ N(g', c^2 diag(m^2))`` with ``m`` the rms one-frame change of g in the
+        training clips, embedded by f_x->g: a spread that does not shrink with the clusters).
+        Default ``"motion"`` with c = 1, measured on 40 frames of walk 07_11 and jog 09_11 with
+        two models each (S = 3 / 12 and 12 / 12): "cluster", c = 0.5 gave 43.5 / 77.3 mm (walk)
+        and 56.0 / 173.4 mm (jog); "motion", c = 1 gave 31.6 / 35.7 mm and 81.9 / 70.8 mm.
       root_scale: c_r, pelvis/heading hypotheses in units of the dynamics' one-step noise.
       opt_steps: gradient steps of the local optimisation (20: on the walk test clip 07_11,
         40 frames, 8 steps gave 36.5 mm, 20 steps 30.9 mm, 40 steps 32.3 mm; 0.07 / 0.11 /
@@ -113,7 +123,8 @@ class MHTConfig:
     max_modes: int = 6
     hypotheses_per_mode: int = 40
     seeds_per_mode: int = 2
-    latent_scale: float = 0.5
+    latent_scale: float = 1.0
+    latent_spread: str = "motion"
     root_scale: float = 2.0
     opt_steps: int = 20
     opt_step: float = 1.0
@@ -180,6 +191,21 @@ def fit_latent_damping(params: GCMFAParams, prior: TrackingPrior) -> float:
     return float(a ** (1.0 / max(prior.stride, 1)))
 
 
+def fit_latent_motion(params: GCMFAParams, prior: TrackingPrior) -> np.ndarray:
+    """rms one-frame change of each latent coordinate over the training clips (d,).
+
+    The stored poses are every ``stride``-th frame; the lag-``stride`` change is divided by the
+    stride (a smooth-motion approximation). Falls back to the mean cluster sd without clips.
+    """
+    g = np.asarray(data_to_latent(params, jnp.asarray(prior.poses, params.means.dtype)).mean)
+    steps = [np.diff(g[prior.clip_ids == c], axis=0) for c in np.unique(prior.clip_ids)]
+    steps = [st for st in steps if len(st)]
+    if not steps:
+        return np.sqrt(np.mean(np.asarray(params.latent_variances), axis=0))
+    rms = np.sqrt(np.mean(np.concatenate(steps) ** 2, axis=0))
+    return rms / max(prior.stride, 1)
+
+
 class MultipleHypothesisTracker:
     """Algorithm 2 with the shared likelihood; see the module docstring.
 
@@ -203,6 +229,13 @@ class MultipleHypothesisTracker:
         if damping is None:
             damping = fit_latent_damping(self.params, prior)
         self.latent_damping = float(damping)
+        if config.latent_spread not in ("cluster", "motion"):
+            raise ValueError("MHTConfig.latent_spread must be 'cluster' or 'motion'")
+        self._motion_sd = (
+            jnp.asarray(fit_latent_motion(self.params, prior), dt)
+            if config.latent_spread == "motion"
+            else None
+        )
         self.config = config
         self.cameras = cameras
         self._log_lik = log_lik
@@ -409,7 +442,10 @@ class MultipleHypothesisTracker:
     def _step_impl(self, key, state: MHTState, obs):
         p = self._predicted(state)
         pel_sd, head_sd = self._root_sd()
-        g_sd = self.config.latent_scale * self._cluster_sd(p.g)
+        if self._motion_sd is None:
+            g_sd = self.config.latent_scale * self._cluster_sd(p.g)
+        else:
+            g_sd = self.config.latent_scale * jnp.broadcast_to(self._motion_sd, p.g.shape)
         k = p.g.shape[0]
         spread = jnp.concatenate(
             [g_sd, jnp.broadcast_to(pel_sd, (k, 3)), jnp.broadcast_to(head_sd, (k, 1))], axis=-1

@@ -106,3 +106,21 @@ def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
     err = evaluate_result(res, read_groundtruth(clean_training_sequence))
     assert err.mean_mm < 60.0, err.per_frame_mm
     assert np.nanmax(err.per_frame_mm) < 100.0, err.per_frame_mm
+
+
+def test_latent_motion_spread_is_the_training_step_per_frame():
+    # poses decoded from a latent path with a known constant step, stored every 3rd frame:
+    # the fitted per-frame rms step is that step (f_x->g inverts f_g->x on a one-component model)
+    from gcmfa.inference.mappings import latent_to_data
+    from gcmfa.models.synthetic import random_params
+    from gcmfa.models.types import GCMFAConfig
+    from gcmfa.tracking.filtering import TrackingPrior
+    from gcmfa.tracking.mht import fit_latent_motion
+
+    p = random_params(jax.random.PRNGKey(0), GCMFAConfig(1, 2, 8), dtype=jnp.float64)
+    p = p._replace(noise_variances=jnp.full((8,), 1e-8), latent_variances=jnp.full((1, 2), 4.0))
+    step = np.array([0.02, -0.05])
+    g = p.centres[0] + np.arange(0, 60, 3)[:, None] * step
+    poses = np.asarray(latent_to_data(p, jnp.asarray(g)))
+    prior = TrackingPrior(None, np.ones(8), -np.ones(8), np.ones(8), poses, np.zeros(20, int), 3)
+    np.testing.assert_allclose(fit_latent_motion(p, prior), np.abs(step), rtol=1e-4)
