@@ -98,9 +98,12 @@ class MHTConfig:
       latent_spread: ``"cluster"`` (Algorithm 2: the covariance of the mode's cluster) or
         ``"motion"`` (``g ~ N(g', c^2 diag(m^2))`` with ``m`` the rms one-frame change of g in the
         training clips, embedded by f_x->g: a spread that does not shrink with the clusters).
-        Default ``"motion"`` with c = 1, measured on 40 frames of walk 07_11 and jog 09_11 with
+        ``"both"``: ``c^2 (Sigma_s + diag(m^2))``. Default ``"motion"`` with c = 1, measured on 40 frames of walk 07_11 and jog 09_11 with
         two models each (S = 3 / 12 and 12 / 12): "cluster", c = 0.5 gave 43.5 / 77.3 mm (walk)
-        and 56.0 / 173.4 mm (jog); "motion", c = 1 gave 31.6 / 35.7 mm and 81.9 / 70.8 mm.
+        and 56.0 / 173.4 mm (jog); "motion", c = 1 gave 31.6 / 35.7 mm and 81.9 / 70.8 mm. On the
+        Table 6 models (walk / jog / throw_catch / box): cluster c = 0.5 43.5 / 56.0 / 65.1 / 38.3,
+        motion c = 1 31.6 / 81.9 / 102.0 / 40.3, both c = 0.7 30.4 / 93.4 / 71.7 / 33.9 mm; single
+        runs, so the differences between the last two are within their spread.
       root_scale: c_r, pelvis/heading hypotheses in units of the dynamics' one-step noise.
       opt_steps: gradient steps of the local optimisation (20: on the walk test clip 07_11,
         40 frames, 8 steps gave 36.5 mm, 20 steps 30.9 mm, 40 steps 32.3 mm; 0.07 / 0.11 /
@@ -229,11 +232,11 @@ class MultipleHypothesisTracker:
         if damping is None:
             damping = fit_latent_damping(self.params, prior)
         self.latent_damping = float(damping)
-        if config.latent_spread not in ("cluster", "motion"):
-            raise ValueError("MHTConfig.latent_spread must be 'cluster' or 'motion'")
+        if config.latent_spread not in ("cluster", "motion", "both"):
+            raise ValueError("MHTConfig.latent_spread must be 'cluster', 'motion' or 'both'")
         self._motion_sd = (
             jnp.asarray(fit_latent_motion(self.params, prior), dt)
-            if config.latent_spread == "motion"
+            if config.latent_spread in ("motion", "both")
             else None
         )
         self.config = config
@@ -442,10 +445,13 @@ class MultipleHypothesisTracker:
     def _step_impl(self, key, state: MHTState, obs):
         p = self._predicted(state)
         pel_sd, head_sd = self._root_sd()
-        if self._motion_sd is None:
-            g_sd = self.config.latent_scale * self._cluster_sd(p.g)
+        c, mode = self.config.latent_scale, self.config.latent_spread
+        if mode == "cluster":
+            g_sd = c * self._cluster_sd(p.g)
+        elif mode == "motion":
+            g_sd = c * jnp.broadcast_to(self._motion_sd, p.g.shape)
         else:
-            g_sd = self.config.latent_scale * jnp.broadcast_to(self._motion_sd, p.g.shape)
+            g_sd = c * jnp.sqrt(self._cluster_sd(p.g) ** 2 + self._motion_sd**2)
         k = p.g.shape[0]
         spread = jnp.concatenate(
             [g_sd, jnp.broadcast_to(pel_sd, (k, 3)), jnp.broadcast_to(head_sd, (k, 1))], axis=-1

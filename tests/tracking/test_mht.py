@@ -124,3 +124,16 @@ def test_latent_motion_spread_is_the_training_step_per_frame():
     poses = np.asarray(latent_to_data(p, jnp.asarray(g)))
     prior = TrackingPrior(None, np.ones(8), -np.ones(8), np.ones(8), poses, np.zeros(20, int), 3)
     np.testing.assert_allclose(fit_latent_motion(p, prior), np.abs(step), rtol=1e-4)
+
+
+def test_latent_spread_modes(toy):
+    _, params, _, _, _ = toy
+    from toy_tracking import toy_problem
+
+    prior = toy_problem(5)[1]
+    for mode in ("cluster", "motion", "both"):
+        cfg = replace(CFG, latent_spread=mode)
+        mht = MultipleHypothesisTracker(toy_log_lik, params, prior, None, cfg)
+        assert (mht._motion_sd is None) == (mode == "cluster")
+    with pytest.raises(ValueError, match="latent_spread"):
+        MultipleHypothesisTracker(toy_log_lik, params, prior, None, replace(CFG, latent_spread="x"))
