@@ -1,7 +1,7 @@
 """S-curve reconstruction, VBGCMFA vs post-coordination (paper Sect. 5.3, Table 4, Fig. 3).
 
     python bench/scurve.py [--quick] [--seeds 0 1 2 3 4] [--generators roweis sklearn]
-                           [--noise-model diagonal|isotropic] [--out bench/results]
+                           [--noise-model diagonal|isotropic] [--restarts R] [--out bench/results]
     python bench/scurve.py --format bench/results/scurve_isotropic/scurve.json
 
 Writes ``<out>/scurve[_<noise-model>].json`` and ``scurve_<generator>.png`` (see
@@ -31,6 +31,9 @@ def main(argv=None) -> int:
     p.add_argument("--noise-model", default="diagonal", choices=["diagonal", "isotropic"])
     p.add_argument("--max-components", type=int, default=16)
     p.add_argument("--max-latent-dim", type=int, default=3)
+    p.add_argument(
+        "--restarts", type=int, default=3, help="fits per method, the highest bound is kept"
+    )
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     p.add_argument("--format", metavar="JSON", help="print the Table 4 analogues of a result file")
     args = p.parse_args(argv)
@@ -62,6 +65,7 @@ def main(argv=None) -> int:
         noise_model=args.noise_model,
         max_components=args.max_components,
         max_latent_dim=args.max_latent_dim,
+        restarts=args.restarts,
         progress=progress,
     )
     print(json.dumps({"out": str(out / "scurve.json"), "table": result["table"]}))

@@ -177,6 +177,7 @@ def fit_post_coordination(
     noise: str = "diagonal",
     tries_per_parent: int = 1,
     split_axes: int = 0,
+    restarts: int = 1,
     progress=None,
     **_unused,
 ):
@@ -188,8 +189,9 @@ def fit_post_coordination(
     $\\|E[\\Lambda_{s,:j}]\\|^2$ (local $z \\sim N(0, I)$) against the mean noise variance. Each
     component contributes its d largest columns as local coordinates to the alignment.
     ``init`` only names the k-means space of fixed-S starts (VBMFA has no global coordinates).
-    ``tries_per_parent`` and ``split_axes`` set the split search as for the VBGCMFA (defaults:
-    Beal's rule).
+    ``tries_per_parent``, ``split_axes`` and ``restarts`` (keep the VBMFA fit with the highest
+    bound over seeds ``seed, seed + 1, ...``) set the split search as for the VBGCMFA (defaults:
+    Beal's rule, one run).
 
     Returns:
       :class:`gcmfa.inference.selection.FitOutput`; ``fitted.params`` has full (S, d, d) latent
@@ -225,21 +227,28 @@ def fit_post_coordination(
         tol=tol,
         noise=noise,
     )
-    resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed)
-    result = select_structure(
-        backend,
-        resp0,
-        None,
-        key=jax.random.PRNGKey(seed),
-        omega=omega,
-        max_failures=max_failures,
-        ard_threshold=ard_threshold,
-        prune_dims=False,
-        select_components=not fixed,
-        tries_per_parent=tries_per_parent,
-        split_axes=split_axes,
-        progress=progress,
-    )
+    if restarts < 1:
+        raise ValueError("restarts must be >= 1")
+    result, restart_elbos = None, []
+    for r in range(restarts):
+        resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed + r)
+        res = select_structure(
+            backend,
+            resp0,
+            None,
+            key=jax.random.PRNGKey(seed + r),
+            omega=omega,
+            max_failures=max_failures,
+            ard_threshold=ard_threshold,
+            prune_dims=False,
+            select_components=not fixed,
+            tries_per_parent=tries_per_parent,
+            split_axes=split_axes,
+            progress=progress,
+        )
+        restart_elbos.append(float(res.elbo))
+        if result is None or res.elbo > result.elbo:
+            result = res
     st = result.fit.state
     active = np.asarray(st.active)
     if fixed:
@@ -277,6 +286,7 @@ def fit_post_coordination(
         "elbo": float(result.elbo),
         "elbo_kind": "VBMFA bound (Beal 2003), not comparable with the VBGCMFA bound",
         "seed": int(seed),
+        "restarts": {"count": int(restarts), "elbo": restart_elbos},
         "noise": noise,
         "capacity": {"max_components": k_cap, "max_latent_dim": d_cap},
         "prior": describe_prior(backend.prior),

@@ -815,6 +815,7 @@ def fit_vbgcmfa(
     noise: str = "diagonal",
     tries_per_parent: int = 1,
     split_axes: int = 0,
+    restarts: int = 1,
     progress=None,
 ) -> FitOutput:
     """Fit the VBGCMFA with model selection (or a fixed structure) and package the result.
@@ -823,6 +824,12 @@ def fit_vbgcmfa(
     d_max = d, k-means initial responsibilities in the latent initialisation, no pruning);
     otherwise S starts at 1 in a capacity of ``max_components`` and d is read by ARD from
     ``max_latent_dim`` (:func:`select_structure`).
+
+    ``restarts`` > 1 repeats the whole procedure with seeds ``seed, seed + 1, ...`` (the
+    initialisation's k-means / embedding seeds and the split draws) and keeps the fit with the
+    highest F. Why: the split search is greedy and random; measured on the Roweis S-curve (data
+    seed 2), fit seed 2 stopped at F = -4067 with x at 2.0x the noise floor, fit seed 1 reached
+    F = -4039 at 1.2x.
 
     Returns:
       :class:`FitOutput` whose ``fitted`` holds the compact point parameters (posterior means of the
@@ -838,32 +845,39 @@ def fit_vbgcmfa(
     k_cap = int(components) if fixed else int(max_components)
     d_cap = int(latent_dim) if fixed else int(max_latent_dim)
     config = GCMFAConfig(k_cap, d_cap, x.shape[1])
+    if restarts < 1:
+        raise ValueError("restarts must be >= 1")
     backend = GCMFABackend(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
-    start = initialise(
-        x,
-        capacity=k_cap,
-        latent_dim=d_cap,
-        num_components=k_cap if fixed else 1,
-        method=init,
-        seed=seed,
-        n_neighbors=n_neighbors,
-        eigen_solver=eigen_solver,
-    )
-    result = select_structure(
-        backend,
-        start.resp,
-        start.latent_mean,
-        key=jax.random.PRNGKey(seed),
-        omega=omega,
-        max_failures=max_failures,
-        ard_threshold=ard_threshold,
-        prune_dims=not fixed,
-        select_components=not fixed,
-        latent_source=latent_source,
-        tries_per_parent=tries_per_parent,
-        split_axes=split_axes,
-        progress=progress,
-    )
+    result, restart_elbos = None, []
+    for r in range(restarts):
+        start = initialise(
+            x,
+            capacity=k_cap,
+            latent_dim=d_cap,
+            num_components=k_cap if fixed else 1,
+            method=init,
+            seed=seed + r,
+            n_neighbors=n_neighbors,
+            eigen_solver=eigen_solver,
+        )
+        res = select_structure(
+            backend,
+            start.resp,
+            start.latent_mean,
+            key=jax.random.PRNGKey(seed + r),
+            omega=omega,
+            max_failures=max_failures,
+            ard_threshold=ard_threshold,
+            prune_dims=not fixed,
+            select_components=not fixed,
+            latent_source=latent_source,
+            tries_per_parent=tries_per_parent,
+            split_axes=split_axes,
+            progress=progress,
+        )
+        restart_elbos.append(float(res.elbo))
+        if result is None or res.elbo > result.elbo:
+            result = res
     seconds = time.perf_counter() - t0
     post = result.fit.state.posterior
     params = posterior_means(post)
@@ -876,6 +890,7 @@ def fit_vbgcmfa(
         "init": init,
         "noise": noise,
         "seed": int(seed),
+        "restarts": {"count": int(restarts), "elbo": restart_elbos},
         "capacity": {"max_components": k_cap, "max_latent_dim": d_cap},
         "prior": describe_prior(backend.prior),
         "ard_rule": {

@@ -1,7 +1,7 @@
 """``gcmfa fit``, ``gcmfa embed`` and ``gcmfa reconstruct``.
 
 ``gcmfa fit DATA --out MODEL [--max-components K] [--max-latent-dim DMAX]
-[--components S --latent-dim d] [--method vbgcmfa|post-coordination] [--init lle|pca] [--seed N]
+[--components S --latent-dim d] [--method vbgcmfa|post-coordination] [--init lle|pca] [--seed N] [--restarts R]
 [--json]`` learns a model (with model selection unless S and d are both given) and writes it with
 :func:`gcmfa.inference.io.save_model`. DATA is ``.npy``, ``.npz`` (array ``X`` or ``pose``; the
 ``pose_layout`` of a ``gcmfa data export`` file is carried into the model header) or ``.csv``,
@@ -173,6 +173,9 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--init", default="lle", choices=["lle", "pca"], help="latent initialisation")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--restarts", type=int, default=1, help="repeat with seeds seed.. and keep the highest F"
+    )
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps per re-convergence")
     p.add_argument("--tol", type=float, default=1e-6, help="relative change of F to stop")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
@@ -219,7 +222,8 @@ def validate_structure_args(args, positive_ints: tuple[str, ...]) -> None:
 
 def _validate_structure(args) -> None:
     validate_structure_args(
-        args, ("max_components", "max_latent_dim", "components", "latent_dim", "max_iter")
+        args,
+        ("max_components", "max_latent_dim", "components", "latent_dim", "max_iter", "restarts"),
     )
 
 
@@ -257,6 +261,7 @@ def run_fit(args) -> int:
         latent_dim=args.latent_dim,
         init=args.init,
         seed=args.seed,
+        restarts=args.restarts,
         max_iter=args.max_iter,
         tol=args.tol,
         dtype=jnp.float64 if args.dtype == "float64" else jnp.float32,

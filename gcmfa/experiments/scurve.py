@@ -134,6 +134,7 @@ def fit_method(
         max_latent_dim=kwargs.pop("max_latent_dim", 3),
         seed=seed,
         noise=noise_model,
+        restarts=kwargs.pop("restarts", 1),
     )
     # VBGCMFA initialisation (scurve-debug, measured on N=1200, noise 0.06, seeds 0-1, isotropic
     # noise, short fits): "isomap" instead of the paper's LLE, whose d=3 embedding spreads the
@@ -378,6 +379,7 @@ def run(
             "seeds": list(seeds),
             "generators": list(generators),
             "quick": quick,
+            "restarts": int(kwargs.get("restarts", 1)),
         },
         "table": aggregate(runs),
         "runs": runs,

@@ -139,6 +139,9 @@ def test_bad_inputs(tmp_path, capsys, data_file):
     _bad(capsys, ["fit", str(tmp_path / "missing.npy"), "--out", str(out)], out)
     _bad(capsys, ["fit", str(data_file[1]), "--out", str(out), "--components", "3"], out)
     _bad(capsys, ["fit", str(data_file[1]), "--out", str(out), "--method", "nope"], out)
+    assert "--restarts" in _bad(
+        capsys, ["fit", str(data_file[1]), "--out", str(out), "--restarts", "0"], out
+    )
 
 
 def test_bad_model_and_latents(tmp_path, capsys, data_file):

@@ -152,3 +152,15 @@ def test_split_along_a_principal_axis():
         np.testing.assert_array_equal(np.asarray(new[:, 1] > 0), np.asarray(x @ delta > 0))
     _, delta = split_component(key, resp, x, means, cov, 0, 1, -1)  # Beal's random draw
     assert abs(float(delta[0])) < 0.999 * float(jnp.linalg.norm(delta))
+
+
+def test_restarts_keep_the_highest_bound(recovery):
+    true, x, _, _ = recovery
+    kw = dict(max_components=4, max_latent_dim=3, init="pca", dtype=jnp.float64, max_iter=60,
+              tol=1e-4, max_failures=2)  # fmt: skip
+    one = [fit_vbgcmfa(x, seed=s, **kw).summary["elbo"] for s in (5, 6)]
+    best = fit_vbgcmfa(x, seed=5, restarts=2, **kw)
+    np.testing.assert_allclose(best.fitted.meta["restarts"]["elbo"], one, rtol=1e-9)
+    assert best.summary["elbo"] == max(one)
+    with pytest.raises(ValueError, match="restarts"):
+        fit_vbgcmfa(x, restarts=0, **kw)
