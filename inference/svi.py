@@ -788,6 +788,8 @@ def fit_svi_method(x, options: dict):
         raise InputError(
             "--method svi: SVI does no model selection; give --components and --latent-dim"
         )
+    if int(options.get("restarts", 1)) != 1:
+        raise InputError("--method svi: --restarts is not supported (one SVI run per fit)")
     guide = options.get("guide", "meanfield")
     if guide != "meanfield":
         raise InputError("--method svi: only the meanfield guide can be saved as a model")

@@ -54,7 +54,7 @@ def register_method(name: str, fn) -> None:
     """Register a fit method ``fn(x (N, D) ndarray, options: dict) -> FitOutput``.
 
     ``options`` holds ``max_components, max_latent_dim, components, latent_dim, init, seed,
-    max_iter, tol, dtype, noise, progress``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
+    restarts, max_iter, tol, dtype, noise, progress``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
     carries the :class:`gcmfa.inference.io.FittedModel` and the ``--json`` summary.
     """
     FIT_METHODS[name] = fn
