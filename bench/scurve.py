@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-components", type=int, default=16)
     p.add_argument("--max-latent-dim", type=int, default=3)
     p.add_argument(
-        "--restarts", type=int, default=3, help="fits per method, the highest bound is kept"
+        "--restarts", type=int, default=1, help="fits per method, the highest bound is kept"
     )
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     p.add_argument("--format", metavar="JSON", help="print the Table 4 analogues of a result file")
