@@ -565,7 +565,9 @@ def select_structure(
         Beal's rule. Why: a random $\\delta \\sim N(0, \\text{cov}_s)$ mostly points along the
         longest axis, and on a strip-like component (Roweis' S-curve: height 5 against a 1.2
         arc per component at S = 8) cutting across the long flat axis never raises F, so the
-        search stops before the curvature is covered.
+        search stops before the curvature is covered. Measured on that seed (0) with
+        ``split_axes=2``: S 8 -> 12 and F -4140 -> -4075, but the Eq. 6-7 reconstruction got
+        worse (x 1.3x -> 2.6x the noise floor), so it is off by default.
       search_after_pruning: when the final ARD pruning masks a dimension, resume the split search
         at the pruned structure (and prune again when it stops). Why: a dimension the rule reads
         as dead still costs its share of the bound in every component, so splits judged at
