@@ -207,6 +207,7 @@ def fit_post_coordination(
         FitOutput,
         VBMFABackend,
         active_dimensions,
+        best_of_restarts,
         describe_prior,
         select_structure,
         summary_of,
@@ -227,16 +228,14 @@ def fit_post_coordination(
         tol=tol,
         noise=noise,
     )
-    if restarts < 1:
-        raise ValueError("restarts must be >= 1")
-    result, restart_elbos = None, []
-    for r in range(restarts):
-        resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed + r)
-        res = select_structure(
+
+    def run(seed_r: int):
+        resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed_r)
+        return select_structure(
             backend,
             resp0,
             None,
-            key=jax.random.PRNGKey(seed + r),
+            key=jax.random.PRNGKey(seed_r),
             omega=omega,
             max_failures=max_failures,
             ard_threshold=ard_threshold,
@@ -246,9 +245,8 @@ def fit_post_coordination(
             split_axes=split_axes,
             progress=progress,
         )
-        restart_elbos.append(float(res.elbo))
-        if result is None or res.elbo > result.elbo:
-            result = res
+
+    result, restart_elbos = best_of_restarts(run, seed, restarts)
     st = result.fit.state
     active = np.asarray(st.active)
     if fixed:

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from functools import partial
+from functools import cached_property, partial
 from typing import Any
 
 import jax
@@ -248,21 +248,11 @@ class GCMFABackend(_Backend):
 
     name = "vbgcmfa"
 
-    def __init__(
-        self,
-        x,
-        config: GCMFAConfig,
-        prior: GCMFAPrior | None = None,
-        *,
-        dtype=None,
-        max_iter: int = 500,
-        tol: float = 1e-6,
-        noise: str = "diagonal",
-    ):
+    @property
+    def _cavi(self):
         from gcmfa.inference import cavi
 
-        self._cavi = cavi
-        super().__init__(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
+        return cavi
 
     def _adapt_prior(self, prior: GCMFAPrior) -> GCMFAPrior:
         # Psi = sigma^2 I is an ML-II point estimate (isotropic_noise_step), not a VB factor.
@@ -370,26 +360,17 @@ class VBMFABackend(_Backend):
 
     name = "vbmfa"
 
-    def __init__(
-        self,
-        x,
-        config: GCMFAConfig,
-        prior: GCMFAPrior | None = None,
-        *,
-        dtype=None,
-        max_iter: int = 500,
-        tol: float = 1e-6,
-        noise: str = "diagonal",
-    ):
+    @property
+    def _vb(self):
         from gcmfa.inference import vbmfa
 
-        self._vb = vbmfa
-        super().__init__(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
-        self.vconfig = vbmfa.VBMFAConfig(
-            config.num_components,
-            config.latent_dim,
-            config.obs_dim,
-            isotropic_noise=noise == "isotropic",
+        return vbmfa
+
+    @cached_property
+    def vconfig(self):
+        c = self.config
+        return self._vb.VBMFAConfig(
+            c.num_components, c.latent_dim, c.obs_dim, isotropic_noise=self.noise == "isotropic"
         )
 
     def fit(self, resp, latent_mean=None, latent_cov=None, active=None, active_dims=None) -> Fit:
@@ -746,6 +727,7 @@ __all__ = [
     "SelectionResult",
     "VBMFABackend",
     "active_dimensions",
+    "best_of_restarts",
     "choose_parent",
     "prune_components",
     "select_structure",
@@ -793,6 +775,20 @@ def summary_of(result: SelectionResult, method: str, seconds: float) -> dict:
         "splits_tried": int(result.splits_tried),
         "splits_accepted": int(result.splits_accepted),
     }
+
+
+def best_of_restarts(run, seed: int, restarts: int) -> tuple[SelectionResult, list[float]]:
+    """Random restarts: ``run(seed + r)`` for ``r < restarts``; the result with the highest F, and
+    the F of every restart (in order)."""
+    if restarts < 1:
+        raise ValueError("restarts must be >= 1")
+    best, elbos = None, []
+    for r in range(restarts):
+        res = run(seed + r)
+        elbos.append(float(res.elbo))
+        if best is None or res.elbo > best.elbo:
+            best = res
+    return best, elbos
 
 
 def fit_vbgcmfa(
@@ -847,26 +843,24 @@ def fit_vbgcmfa(
     k_cap = int(components) if fixed else int(max_components)
     d_cap = int(latent_dim) if fixed else int(max_latent_dim)
     config = GCMFAConfig(k_cap, d_cap, x.shape[1])
-    if restarts < 1:
-        raise ValueError("restarts must be >= 1")
     backend = GCMFABackend(x, config, prior, dtype=dtype, max_iter=max_iter, tol=tol, noise=noise)
-    result, restart_elbos = None, []
-    for r in range(restarts):
+
+    def run(seed_r: int) -> SelectionResult:
         start = initialise(
             x,
             capacity=k_cap,
             latent_dim=d_cap,
             num_components=k_cap if fixed else 1,
             method=init,
-            seed=seed + r,
+            seed=seed_r,
             n_neighbors=n_neighbors,
             eigen_solver=eigen_solver,
         )
-        res = select_structure(
+        return select_structure(
             backend,
             start.resp,
             start.latent_mean,
-            key=jax.random.PRNGKey(seed + r),
+            key=jax.random.PRNGKey(seed_r),
             omega=omega,
             max_failures=max_failures,
             ard_threshold=ard_threshold,
@@ -877,9 +871,8 @@ def fit_vbgcmfa(
             split_axes=split_axes,
             progress=progress,
         )
-        restart_elbos.append(float(res.elbo))
-        if result is None or res.elbo > result.elbo:
-            result = res
+
+    result, restart_elbos = best_of_restarts(run, seed, restarts)
     seconds = time.perf_counter() - t0
     post = result.fit.state.posterior
     params = posterior_means(post)
