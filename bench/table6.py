@@ -1,6 +1,7 @@
 """Table 6 / Table 5 / Fig. 4 analogue: MHT vs APF vs GPLVM-PF on rendered held-out mocap.
 
-Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--frames T] [--actions a,b]
+Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--trials R] [--frames T]
+                              [--actions a,b]
 Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays, and bench/results/table6.json.
 """
 
@@ -17,13 +18,20 @@ def main() -> None:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", default="bench/results/table6")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trials", type=int, default=1, help="tracker seeds per method (>= 1)")
     p.add_argument("--frames", type=int, default=None)
     p.add_argument("--actions", default=None, help="comma list (default: all)")
     p.add_argument("--init", default="groundtruth", choices=["groundtruth", "silhouettes"])
     a = p.parse_args()
     actions = a.actions.split(",") if a.actions else None
     result = run_table6(
-        a.out, quick=a.quick, seed=a.seed, actions=actions, frames=a.frames, init=a.init
+        a.out,
+        quick=a.quick,
+        seed=a.seed,
+        actions=actions,
+        frames=a.frames,
+        init=a.init,
+        trials=a.trials,
     )
     print(format_tables(result))
     dest = Path("bench/results/table6.json")

@@ -34,6 +34,12 @@ an ``active`` mask, so shapes never change). One frame, all in one jitted call:
    predictive piece), and the Monte Carlo evidence of the piece
    ``E_k = (1/H) sum_h p(z | X_h)^{1/T}``.
 
+**Cluster pieces.** Besides the predicted modes, the prior of every frame has one piece per
+latent cluster, ``N(kappa_s, Sigma_s)`` at the heaviest mode's predicted root, with total mass
+``cluster_weight`` (split by the mixing weights pi_s); ``cluster_hypotheses`` samples each, the
+best one refined, and its candidate starts with zero latent velocity. They are how a lost mode
+is re-seeded from the clusters (see :class:`MHTConfig`).
+
 **Posterior update (Eq. 12)**: ``p(X_t|Z_t) ∝ p(z_t|X_t) p(X_t|Z_{t-1})``; for the piecewise
 Gaussian prior this gives piece weights ``w_k' ∝ w_k E_k``. A piece's mass is split among its
 refined seeds in proportion to their posterior density ``exp(J)``; each refined seed is a
@@ -120,6 +126,17 @@ class MHTConfig:
       init_pelvis_std: spread (mm) of the initial pelvis samples around the silhouette centre.
       latent_damping: the constant-velocity damping of g; ``None``: fitted from the training
         poses of the tracking prior (embedded by f_x->g).
+      cluster_weight: epsilon, the prior mass of the *cluster pieces*: every frame the prior is
+        ``(1 - eps) sum_k w_k N(X'_k) + eps sum_s pi_s N((kappa_s, root'), (Sigma_s, root sd))``,
+        the predicted modes plus one piece per latent cluster at the heaviest mode's predicted
+        root (the fitted clusters reused as modes, Sect. 6.2). 0 turns them off. Why: a mode that
+        has lost the pose can only drift back by the motion spread; a cluster piece re-seeds it
+        from where the training poses are. Measured on the Table 6 models and clips (40 frames,
+        tracker seeds 0 and 1): off / eps = 0.3 gave jog 81.3 / 52.8, throw_catch 101.0 / 44.0,
+        box 40.2 / 36.0, walk 31.3 / 31.3 mm; gesture swung from 108 to 242 mm with the seed
+        alone, 150-160 mm with the pieces; eps = 0.05 and 0.5 were within those spreads.
+      cluster_hypotheses: samples per cluster piece (the best one is refined). 16: 40 gave the
+        same errors for a third more time per frame.
       dtype: float dtype.
     """
 
@@ -141,6 +158,8 @@ class MHTConfig:
     init_refine_steps: int = 2
     init_pelvis_std: float = 150.0
     latent_damping: float | None = None
+    cluster_weight: float = 0.3
+    cluster_hypotheses: int = 16
     dtype: str = "float32"
 
 
@@ -232,6 +251,12 @@ class MultipleHypothesisTracker:
         if damping is None:
             damping = fit_latent_damping(self.params, prior)
         self.latent_damping = float(damping)
+        var = self.params.latent_variances  # (S, d) diagonals, or (S, d, d) (post-coordination)
+        self._latent_sd = jnp.sqrt(var if var.ndim == 2 else jnp.diagonal(var, axis1=-2, axis2=-1))
+        if not 0.0 <= config.cluster_weight < 1.0:
+            raise ValueError(
+                f"MHTConfig.cluster_weight must be in [0, 1), got {config.cluster_weight}"
+            )
         if config.latent_spread not in ("cluster", "motion", "both"):
             raise ValueError("MHTConfig.latent_spread must be 'cluster', 'motion' or 'both'")
         self._motion_sd = (
@@ -257,7 +282,7 @@ class MultipleHypothesisTracker:
     def _cluster_sd(self, g: Array) -> Array:
         """sqrt(diag Sigma_s) of the cluster of each g (K, d) -> (K, d)."""
         s = jnp.argmax(latent_responsibilities(self.params, g), axis=-1)
-        return jnp.sqrt(self.params.latent_variances[s])
+        return self._latent_sd[s]
 
     def _root_sd(self) -> tuple[Array, Array]:
         c = self.config.root_scale
@@ -278,34 +303,26 @@ class MultipleHypothesisTracker:
         return jnp.where(jnp.isfinite(ll), ll, -1e30)
 
     # -- the update shared by frame 0 and every later frame -----------------------------------
-    def _update(
-        self,
-        key,
-        pred: Array,
-        spread: Array,
-        log_w: Array,
-        parents: Array,
-        obs,
-        num_h,
-        uniform_heading: bool,
+    def _candidates(
+        self, key, pred, spread, log_w, parents, obs, num_h, num_seeds, uniform_heading
     ):
-        """Sample, score, refine, weight (Eq. 12), merge and prune.
+        """Sample, score and refine one group of prior pieces (Algorithm 2 (1)-(3), Eq. 12).
 
         Args:
           pred: (K', d + 4) predicted piece centres (g, pelvis, heading).
           spread: (K', d + 4) sampling standard deviations of each piece.
           log_w: (K',) prior piece weights (-inf: inactive).
           parents: (K', d + 4) each piece's state at t - 1 (for the velocities of new modes).
-          num_h: hypotheses per piece (static).
+          num_h: hypotheses per piece; num_seeds: refined seeds per piece (static).
           uniform_heading: draw headings uniformly in [-pi, pi) (frame-0 search; static).
 
         Returns:
-          (MHTState, MHTInfo).
+          ``(z, scale, log_w, parent, cov)`` of the K' * num_seeds candidates, and
+          ``(log_ev (K',), J before, J after)``.
         """
-        cfg = self.config
         kp, dz = pred.shape
         d = self.latent_dim
-        m = cfg.seeds_per_mode
+        m = num_seeds
         k1, k2 = jax.random.split(key)
         # (1) hypothesis seeds around every piece; hypothesis 0 is the prediction itself.
         eps = jax.random.normal(k1, (kp, num_h, dz), self._dtype)
@@ -333,13 +350,48 @@ class MultipleHypothesisTracker:
         u, j0, j1 = self._refine(u0, centre, scale, obs)
         z = centre + scale * u
         # Eq. 12: piece weight times evidence, split among the piece's seeds by exp(J).
-        j1m = j1.reshape(kp, m)
-        share = jax.nn.log_softmax(j1m, axis=1)
+        share = jax.nn.log_softmax(j1.reshape(kp, m), axis=1)
         cand_logw = ((log_w + log_ev)[:, None] + share).reshape(-1)
         cand_logw = jnp.where(jnp.isfinite(cand_logw), cand_logw, -jnp.inf)
-        cand_parent = jnp.repeat(parents, m, axis=0)
-        cand_cov = jnp.repeat(cov, m, axis=0)
-        state = self._merge_prune(z, scale, cand_logw, cand_parent, cand_cov)
+        cands = (z, scale, cand_logw, jnp.repeat(parents, m, axis=0), jnp.repeat(cov, m, axis=0))
+        return cands, (log_ev, j0, j1)
+
+    def _update(
+        self,
+        key,
+        pred: Array,
+        spread: Array,
+        log_w: Array,
+        parents: Array,
+        obs,
+        num_h,
+        uniform_heading: bool,
+        clusters: tuple | None = None,
+    ):
+        """Sample, score, refine, weight (Eq. 12), merge and prune.
+
+        ``pred``, ``spread``, ``log_w``, ``parents`` and ``num_h`` describe the predicted pieces
+        (see :meth:`_candidates`); ``clusters`` optionally adds the re-seeding pieces
+        ``(pred, spread, log_w, parents)`` of :attr:`MHTConfig.cluster_weight`, whose
+        candidates start with zero latent velocity.
+
+        Returns:
+          (MHTState, MHTInfo).
+        """
+        cfg = self.config
+        k1, k2 = jax.random.split(key)
+        cands, (log_ev, j0, j1) = self._candidates(
+            k1, pred, spread, log_w, parents, obs, num_h, cfg.seeds_per_mode, uniform_heading
+        )
+        if clusters is not None:
+            c_cands, _ = self._candidates(
+                k2, *clusters, obs, cfg.cluster_hypotheses, 1, uniform_heading
+            )
+            d = self.latent_dim
+            z_c, parent_c = c_cands[0], c_cands[3]
+            c_cands = c_cands[:3] + (parent_c.at[:, :d].set(z_c[:, :d]),) + c_cands[4:]
+            cands = tuple(jnp.concatenate([a, b]) for a, b in zip(cands, c_cands, strict=True))
+        state = self._merge_prune(*cands)
         info = MHTInfo(log_ev, jnp.sum(state.active), j0, j1)
         return state, info
 
@@ -458,15 +510,38 @@ class MultipleHypothesisTracker:
         )
         pred = self._pack(p.g, p.pelvis, p.heading)
         parents = self._pack(state.g, state.pelvis, state.heading)
+        log_w, clusters = state.log_weight, None
+        eps = self.config.cluster_weight
+        if eps > 0:  # the cluster pieces of the prior (MHTConfig.cluster_weight)
+            s = self.params.num_components
+            b = jnp.argmax(state.log_weight)
+            root = jnp.concatenate([p.pelvis[b], p.heading[b, None]])
+            root_prev = jnp.concatenate([state.pelvis[b], state.heading[b, None]])
+            root_sd = jnp.concatenate([jnp.broadcast_to(pel_sd, (3,)), jnp.reshape(head_sd, (1,))])
+            centres = self.params.centres
+            clusters = (
+                jnp.concatenate([centres, jnp.broadcast_to(root, (s, 4))], axis=-1),
+                jnp.concatenate(
+                    [
+                        self._latent_sd,
+                        jnp.broadcast_to(root_sd, (s, 4)),
+                    ],
+                    axis=-1,
+                ),
+                jnp.log(eps) + jnp.log(self.params.weights),
+                jnp.concatenate([centres, jnp.broadcast_to(root_prev, (s, 4))], axis=-1),
+            )
+            log_w = log_w + jnp.log1p(-eps)
         new, info = self._update(
             key,
             pred,
             spread,
-            state.log_weight,
+            log_w,
             parents,
             obs,
             self.config.hypotheses_per_mode,
             False,
+            clusters,
         )
         return new, self._estimate(new), info
 
@@ -478,7 +553,7 @@ class MultipleHypothesisTracker:
         cfg = self.config
         s = self.params.num_components
         kappa = self.params.centres
-        g_sd = jnp.sqrt(self.params.latent_variances)
+        g_sd = self._latent_sd
         pel = jnp.broadcast_to(centre, (s, 3))
         spread = jnp.concatenate(
             [g_sd, jnp.full((s, 3), cfg.init_pelvis_std, self._dtype), jnp.full((s, 1), jnp.pi)],

@@ -12,9 +12,12 @@ named in the tables):
 2. render the first frames of one held-out test clip as 3-camera silhouettes with realistic
    background-subtraction noise (:func:`gcmfa.tracking.render.render_sequence`). The clip is the
    first test clip of a *training subject* where the registry has one (HumanEva's protocol, which
-   the paper follows: the same subjects, other trials; walk 07_11, jog 09_11, box 02_05[1300:]),
-   otherwise the first test clip (throw_catch and gesture: actor tr, a cross-subject test). The
-   tables name the clip and the protocol;
+   the paper follows: the same subjects, other trials; walk 07_11, jog 09_11, box 02_05[1300:]);
+   where the registry tests only another subject (throw_catch and gesture: HDM05 actor tr) a
+   training trial of the same motion is held out of the fit and tracked instead
+   (:func:`test_clip`), because a test pose far from every training pose is a floor no latent
+   prior can go below (measured, gesture tr_014: the best latent point for the true markers is
+   74 mm from them, the nearest training pose 99 mm). The tables name the clip and the protocol;
 3. track it with the MHT, the APF (5 x 500) and the GPLVM-PF (500), all with the same likelihood
    and the same start (the first frame's true state, as the paper initialises its trackers; the
    silhouette initialisation of ``gcmfa track`` is measured separately with ``init="silhouettes"``);
@@ -27,6 +30,7 @@ named in the tables):
 from __future__ import annotations
 
 import json
+import re
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -63,16 +67,17 @@ def _settings(quick: bool) -> dict:
     )
 
 
-def _fit_action(action: str, out: Path, settings: dict, seed: int):
+def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
     from gcmfa.inference.io import save_model
     from gcmfa.inference.selection import fit_vbgcmfa
     from gcmfa.tracking.datasets import load_action
     from gcmfa.tracking.filtering import save_tracking_prior, tracking_prior_from_clips
 
     train = load_action(action, "train")
+    keep = [c for c, cid in enumerate(train.clip_ids) if cid not in held_out]
     rng = np.random.default_rng(seed)
-    n = train.pose.shape[0]
-    take = np.sort(rng.choice(n, size=min(n, settings["train_frames"]), replace=False))
+    rows = np.flatnonzero(np.isin(train.clip_index, keep))
+    take = np.sort(rng.choice(rows, size=min(len(rows), settings["train_frames"]), replace=False))
     tic = time.perf_counter()
     fit = fit_vbgcmfa(
         train.pose[take],
@@ -84,9 +89,14 @@ def _fit_action(action: str, out: Path, settings: dict, seed: int):
     )
     fit_seconds = time.perf_counter() - tic
     model_path = out / "models" / f"{action}.npz"
-    fit.fitted.meta["data"] = {"action": action, "split": "train", "num_data": int(len(take))}
+    fit.fitted.meta["data"] = {
+        "action": action,
+        "split": "train",
+        "num_data": int(len(take)),
+        "held_out": list(held_out),
+    }
     save_model(model_path, fit.fitted)
-    clips = [np.flatnonzero(train.clip_index == c) for c in range(len(train.clip_ids))]
+    clips = [np.flatnonzero(train.clip_index == c) for c in keep]
     prior = tracking_prior_from_clips(
         [train.pose[i] for i in clips],
         [train.pelvis[i] for i in clips],
@@ -100,27 +110,49 @@ def _fit_action(action: str, out: Path, settings: dict, seed: int):
         "num_components": int(params.num_components),
         "latent_dim": int(params.latent_dim),
         "train_frames": int(len(take)),
-        "train_clips": len(train.clip_ids),
+        "train_clips": len(keep),
         "fit_seconds": fit_seconds,
     }
     return params, prior, model_path, table5
 
 
+def _clip_class(clip_id: str) -> str:
+    """An HDM05 clip's motion class (``hdm05/HDM_bd_throwBasketball_001`` -> ``throwBasketball``)."""
+    return re.sub(r"^hdm05/HDM_[a-z]{2}_|_\d+$", "", clip_id)
+
+
 def test_clip(action: str):
-    """The Table 6 test clip of an action and its protocol (module docstring, step 2)."""
+    """The Table 6 test clip of an action, its protocol, and the training clips it holds out.
+
+    The registry's first test clip of a training subject (``"same subject"``); otherwise, where
+    the registry tests only other subjects (the HDM05 classes: actor tr), the last training trial
+    of the first test clip's motion class from the last training subject with two or more such
+    trials, held out of the fit (``"held-out trial"``, HumanEva's protocol: the same subjects,
+    another trial); otherwise the first test clip (``"cross subject"``).
+
+    Returns:
+      ``(ClipSpec, protocol, held_out clip ids)``.
+    """
     from gcmfa.tracking.datasets import action_clips
 
-    subjects = {c.subject for c in action_clips(action, "train")}
+    train = action_clips(action, "train")
+    subjects = {c.subject for c in train}
     test = action_clips(action, "test")
     same = [c for c in test if c.subject in subjects]
-    return (same[0], "same subject") if same else (test[0], "cross subject")
+    if same:
+        return same[0], "same subject", ()
+    cls = _clip_class(test[0].clip_id)
+    trials = [c for c in train if _clip_class(c.clip_id) == cls]
+    repeated = [c for c in trials if sum(t.subject == c.subject for t in trials) >= 2]
+    if repeated:
+        return repeated[-1], "held-out trial", (repeated[-1].clip_id,)
+    return test[0], "cross subject", ()
 
 
-def _render_test(action: str, out: Path, frames: int, seed: int) -> tuple[Path, str, str]:
+def _render_test(action: str, clip, out: Path, frames: int, seed: int) -> Path:
     from gcmfa.tracking.datasets import load_clip
     from gcmfa.tracking.render import render_sequence
 
-    clip, protocol = test_clip(action)
     m = load_clip(clip.clip_id)
     t = min(frames, m.pose.shape[0])
     seq = out / "sequences" / action
@@ -134,7 +166,7 @@ def _render_test(action: str, out: Path, frames: int, seed: int) -> tuple[Path, 
         seed=seed,
         source=clip.clip_id,
     )
-    return seq, clip.clip_id, protocol
+    return seq
 
 
 def run_table6(
@@ -144,6 +176,7 @@ def run_table6(
     actions=None,
     frames=None,
     init: str = "groundtruth",
+    trials: int = 1,
     progress: bool = True,
 ) -> dict:
     """Run the Table 6 / Table 5 / Fig. 4 experiment; write JSON, markdown and figures.
@@ -156,18 +189,24 @@ def run_table6(
       actions: override the actions (default: all of the registry, or ``walk`` when quick).
       frames: override the number of tracked frames.
       init: ``groundtruth`` (the first frame's true state) or ``silhouettes``.
+      trials: tracker runs per method with seeds ``seed, seed + 1, ...`` on the same model and
+        rendered clip (the trackers are random; one run's mean moves by tens of mm on the hard
+        clips, so the table reports the mean over trials and their range).
 
     Returns:
       The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
       seconds_per_frame, per_frame_mm; plus the settings.
     """
     from gcmfa.atomic import atomic_file
+    from gcmfa.errors import InputError
     from gcmfa.tracking.datasets import ACTIONS, registry
     from gcmfa.tracking.evaluate import evaluate_result
     from gcmfa.tracking.mht import MHTConfig
     from gcmfa.tracking.sequence import open_sequence, read_groundtruth
     from gcmfa.tracking.track import load_observations, track_sequence
 
+    if int(trials) < 1:
+        raise InputError(f"trials must be >= 1, got {trials}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     st = _settings(quick)
@@ -186,13 +225,16 @@ def run_table6(
             "init": init,
             "noise": "realistic",
             "quick": quick,
+            "trials": int(trials),
         },
         "actions": {},
     }
     for action in acts:
         tic = time.perf_counter()
-        params, prior, model_path, t5 = _fit_action(action, out, st, seed)
-        seq, clip_id, protocol = _render_test(action, out, st["frames"], seed)
+        clip, protocol, held_out = test_clip(action)
+        clip_id = clip.clip_id
+        params, prior, model_path, t5 = _fit_action(action, out, st, seed, held_out)
+        seq = _render_test(action, clip, out, st["frames"], seed)
         gt = read_groundtruth(seq)
         obs = load_observations(open_sequence(seq), seed=seed)
         entry = {
@@ -204,31 +246,29 @@ def run_table6(
         }
         estimates = {}
         for method in METHODS:
-            res = track_sequence(
-                params,
-                seq,
-                method,
-                prior,
-                model_path=model_path,
-                seed=seed,
-                init_from_groundtruth=(init == "groundtruth"),
-                num_particles=st["particles"],
-                mht_config=mht_cfg,
-                observations=obs,
-            )
-            err = evaluate_result(res, gt)
-            entry["methods"][method] = {
-                "mean_mm": err.mean_mm,
-                "sd_mm": err.sd_mm,
-                "seconds_per_frame": float(res["seconds_per_frame"]),
-                "setup_seconds": float(res["setup_seconds"]),
-                "per_frame_mm": [float(e) for e in err.per_frame_mm],
-            }
-            estimates[method] = res
+            runs = []
+            for trial in range(trials):
+                res = track_sequence(
+                    params,
+                    seq,
+                    method,
+                    prior,
+                    model_path=model_path,
+                    seed=seed + trial,
+                    init_from_groundtruth=(init == "groundtruth"),
+                    num_particles=st["particles"],
+                    mht_config=mht_cfg,
+                    observations=obs,
+                )
+                runs.append((res, evaluate_result(res, gt)))
+            entry["methods"][method] = summarise_trials(runs)
+            estimates[method] = runs[0][0]
             if progress:
+                e = entry["methods"][method]
                 print(
-                    f"{action} {method}: {err.mean_mm:.1f} ({err.sd_mm:.1f}) mm, "
-                    f"{float(res['seconds_per_frame']):.3f} s/frame",
+                    f"{action} {method}: {e['mean_mm']:.1f} ({e['sd_mm']:.1f}) mm, trials "
+                    f"{np.round(e['trial_mean_mm'], 1).tolist()}, "
+                    f"{e['seconds_per_frame']:.3f} s/frame",
                     flush=True,
                 )
         m = entry["methods"]
@@ -255,6 +295,25 @@ def run_table6(
     _fig4(out / "fig4_error.png", result)
     (out / "table6.partial.json").unlink(missing_ok=True)  # the complete result replaces it
     return result
+
+
+def summarise_trials(runs) -> dict:
+    """One method's Table 6 entry from its trials, a list of ``(result, SequenceError)``.
+
+    ``mean_mm`` is the mean over trials of the sequence means, ``sd_mm`` the mean over trials of
+    the per-frame sd (the table's "(sd)"), ``trial_mean_mm`` the sequence mean of each trial,
+    ``per_frame_mm`` the per-frame error averaged over trials, ``seconds_per_frame`` the median
+    over trials.
+    """
+    means = [float(err.mean_mm) for _, err in runs]
+    return {
+        "mean_mm": float(np.mean(means)),
+        "sd_mm": float(np.mean([err.sd_mm for _, err in runs])),
+        "trial_mean_mm": means,
+        "seconds_per_frame": float(np.median([float(r["seconds_per_frame"]) for r, _ in runs])),
+        "setup_seconds": float(runs[0][0]["setup_seconds"]),
+        "per_frame_mm": np.nanmean([err.per_frame_mm for _, err in runs], axis=0).tolist(),
+    }
 
 
 def _overlay(path, seq, res, gt):
@@ -304,10 +363,23 @@ def _fig4(path, result):
     plt.close(fig)
 
 
+def _cell(m: dict) -> str:
+    text = f"{m['mean_mm']:.1f} ({m['sd_mm']:.1f})"
+    trials = m.get("trial_mean_mm", [])
+    if len(trials) > 1:
+        text += f" [{min(trials):.0f}-{max(trials):.0f}]"
+    return text
+
+
 def format_tables(result: dict) -> str:
     """Table 6 and Table 5 analogues as markdown."""
     lines = [
-        "Table 6 analogue: mean (sd) 3D error in mm over 15 markers; seconds per frame",
+        "Table 6 analogue: mean (sd) 3D error in mm over 15 markers; seconds per frame"
+        + (
+            f"; mean over {result['settings']['trials']} tracker seeds [min-max of their means]"
+            if result["settings"].get("trials", 1) > 1
+            else ""
+        ),
         "",
         "| action (test clip) | APF | GPLVM-PF | MHT (ours) | s/frame APF | s/frame GPLVM-PF "
         "| s/frame MHT | MHT/APF | MHT/GPLVM |",
@@ -315,7 +387,7 @@ def format_tables(result: dict) -> str:
     ]
     for a, e in result["actions"].items():
         m = e["methods"]
-        cells = [f"{m[k]['mean_mm']:.1f} ({m[k]['sd_mm']:.1f})" for k in ("apf", "gplvm", "mht")]
+        cells = [_cell(m[k]) for k in ("apf", "gplvm", "mht")]
         secs = [f"{m[k]['seconds_per_frame']:.3f}" for k in ("apf", "gplvm", "mht")]
         t = e["targets"]
         lines.append(
@@ -327,7 +399,8 @@ def format_tables(result: dict) -> str:
     lines += [
         "",
         f"settings: {s['frames']} frames, realistic noise, init={s['init']}, "
-        f"particles={s['particles']}, seed={s['seed']}, quick={s['quick']}",
+        f"particles={s['particles']}, seed={s['seed']}, trials={s.get('trials', 1)}, "
+        f"quick={s['quick']}",
         "",
         "Table 5 analogue: components S and latent dimension d chosen per action",
         "",

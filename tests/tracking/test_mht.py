@@ -137,3 +137,49 @@ def test_latent_spread_modes(toy):
         assert (mht._motion_sd is None) == (mode == "cluster")
     with pytest.raises(ValueError, match="latent_spread"):
         MultipleHypothesisTracker(toy_log_lik, params, prior, None, replace(CFG, latent_spread="x"))
+
+
+def test_cluster_pieces_recover_a_lost_mode():
+    # Started at the wrong latent point (the true pose's opposite on the circle), the predicted
+    # modes alone stay lost: the motion spread is one training step and the pull of the
+    # likelihood is local. The cluster pieces (Sect. 6.2: the clusters reused as modes) re-seed
+    # the search from kappa_s and the tracker recovers at once.
+    from gcmfa.inference.mappings import latent_to_data
+    from gcmfa.tracking.filtering import TrackEstimate
+
+    params, prior, obs, start, (pose, _, _) = toy_problem(20)
+    wrong = np.asarray(latent_to_data(params, jnp.asarray([-1.5, 0.0])))
+    lost = TrackEstimate(wrong, start.heading, start.pelvis)
+    errs = {}
+    for eps in (0.0, 0.3):
+        cfg = replace(CFG, cluster_weight=eps, latent_spread="motion")
+        mht = MultipleHypothesisTracker(toy_log_lik, params, prior, None, cfg)
+        res = run_tracker(mht, obs, jax.random.PRNGKey(0), lost)
+        errs[eps] = np.abs(res.pose - pose).mean(1)
+    assert errs[0.3][1:].mean() < 0.05, errs[0.3]  # found from frame 1 on
+    assert errs[0.0][1:7].min() > 0.3, errs[0.0]  # still lost six frames later without them
+
+
+def test_cluster_weight_is_validated(toy):
+    _, params, _, _, _ = toy
+    prior = toy_problem(5)[1]
+    with pytest.raises(ValueError, match="cluster_weight"):
+        MultipleHypothesisTracker(
+            toy_log_lik, params, prior, None, replace(CFG, cluster_weight=1.0)
+        )
+
+
+def test_full_latent_covariances_are_accepted():
+    # post-coordination models carry full (S, d, d) latent covariances; the tracker reads their
+    # diagonals for its sampling spreads: a diagonal model written as full matrices tracks
+    # exactly as the diagonal one does (same seed)
+    params, prior, obs, start, _ = toy_problem(8)
+    full = params._replace(
+        latent_variances=jax.vmap(jnp.diag)(jnp.asarray(params.latent_variances))
+    )
+    poses = []
+    for p in (params, full):
+        mht = MultipleHypothesisTracker(toy_log_lik, p, prior, None, CFG)
+        np.testing.assert_allclose(mht._latent_sd, np.sqrt(params.latent_variances), rtol=1e-6)
+        poses.append(run_tracker(mht, obs, jax.random.PRNGKey(0), start).pose)
+    np.testing.assert_allclose(poses[1], poses[0], atol=1e-4)

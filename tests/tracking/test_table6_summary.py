@@ -1,0 +1,68 @@
+"""The Table 6 experiment's bookkeeping: trials are summarised and printed as documented."""
+
+import numpy as np
+import pytest
+
+from gcmfa.errors import InputError
+from gcmfa.experiments.table6 import format_tables, run_table6, summarise_trials
+from gcmfa.tracking.evaluate import SequenceError
+
+
+def _run(per_frame, spf):
+    e = np.asarray(per_frame, float)
+    err = SequenceError(e, float(np.nanmean(e)), float(np.nanstd(e)), np.arange(len(e)))
+    return {"seconds_per_frame": spf, "setup_seconds": 1.0}, err
+
+
+def test_trials_are_averaged_per_sequence_and_per_frame():
+    runs = [_run([10, 30], 0.1), _run([20, np.nan], 0.3), _run([40, 60], 0.2)]
+    m = summarise_trials(runs)
+    np.testing.assert_allclose(m["trial_mean_mm"], [20.0, 20.0, 50.0])
+    np.testing.assert_allclose(m["mean_mm"], 30.0)
+    np.testing.assert_allclose(m["sd_mm"], (10.0 + 0.0 + 10.0) / 3)
+    np.testing.assert_allclose(m["per_frame_mm"], [70 / 3, 45.0])  # NaN frames left out
+    assert m["seconds_per_frame"] == 0.2  # the median trial
+
+
+def test_table_shows_the_range_of_trial_means():
+    entry = summarise_trials([_run([10, 30], 0.1), _run([40, 60], 0.2)])
+    one = summarise_trials([_run([10, 30], 0.1)])
+    result = {
+        "settings": dict(frames=2, init="groundtruth", particles=5, seed=0, quick=True, trials=2),
+        "actions": {
+            "walk": {
+                "test_clip": "c",
+                "protocol": "same subject",
+                "note": "",
+                "methods": {"mht": entry, "apf": one, "gplvm": one},
+                "targets": {"ratio_mht_apf": 1.75, "ratio_mht_gplvm": 1.75},
+                "table5": dict(num_components=2, latent_dim=1, train_frames=3, fit_seconds=1.0),
+            }
+        },
+    }
+    text = format_tables(result)
+    assert "35.0 (10.0) [20-50]" in text and "| 20.0 (10.0) |" in text
+    assert "mean over 2 tracker seeds" in text
+
+
+def test_trials_must_be_positive(tmp_path):
+    with pytest.raises(InputError, match="trials"):
+        run_table6(tmp_path, trials=0)
+
+
+@pytest.mark.parametrize("action", ["walk", "gesture"])
+def test_table6_tracks_a_trial_of_a_training_subject(action):
+    from gcmfa.experiments.table6 import test_clip
+    from gcmfa.tracking.datasets import action_clips
+
+    clip, protocol, held_out = test_clip(action)
+    train = action_clips(action, "train")
+    if action == "walk":  # the registry has a same-subject test trial: nothing is held out
+        assert protocol == "same subject" and held_out == ()
+        assert clip in action_clips(action, "test")
+        assert clip.subject in {c.subject for c in train}
+    else:  # HDM05 tests only actor tr: a training trial of the test clip's class is held out
+        assert protocol == "held-out trial" and held_out == (clip.clip_id,)
+        assert clip in train and "rotateArmsBothBackward" in clip.clip_id
+        rest = [c for c in train if c.subject == clip.subject and c.clip_id != clip.clip_id]
+        assert any("rotateArmsBothBackward" in c.clip_id for c in rest)
