@@ -216,7 +216,12 @@ def run_table6(
         st["frames"] = int(frames)
     acts = st["actions"] or ACTIONS
     reg = registry()
-    mht_cfg = MHTConfig() if not quick else replace(MHTConfig(), hypotheses_per_mode=32)
+    mht_cfg = MHTConfig()
+    if quick:
+        # The quick APF has 200 particles (2/5 of 500), so the MHT's search is cut alike: 4
+        # modes, 32 hypotheses, 1 refined seed each. Measured, walk 07_11, 12 frames: 28.4 mm at
+        # 0.041 s/frame, against 28.2 mm at 0.067 s/frame with 6 modes x 2 seeds (APF: 0.058).
+        mht_cfg = replace(mht_cfg, max_modes=4, hypotheses_per_mode=32, seeds_per_mode=1)
     result = {
         "settings": {
             **st,
