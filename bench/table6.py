@@ -1,7 +1,7 @@
 """Table 6 / Table 5 / Fig. 4 analogue: MHT vs APF vs GPLVM-PF on rendered held-out mocap.
 
 Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--trials R] [--frames T]
-                              [--actions a,b]
+                              [--actions a,b] [--mht JSON]
 Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays, and bench/results/table6.json.
 """
 
@@ -10,6 +10,7 @@ import json
 import shutil
 from pathlib import Path
 
+from gcmfa.errors import InputError
 from gcmfa.experiments.table6 import format_tables, run_table6
 
 
@@ -19,20 +20,30 @@ def main() -> None:
     p.add_argument("--out", default="bench/results/table6")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--trials", type=int, default=1, help="tracker seeds per method (>= 1)")
+    p.add_argument(
+        "--mht",
+        type=json.loads,
+        default=None,
+        help="MHTConfig overrides as JSON, e.g. '{\"cluster_weight\": 0}' (an ablation)",
+    )
     p.add_argument("--frames", type=int, default=None)
     p.add_argument("--actions", default=None, help="comma list (default: all)")
     p.add_argument("--init", default="groundtruth", choices=["groundtruth", "silhouettes"])
     a = p.parse_args()
     actions = a.actions.split(",") if a.actions else None
-    result = run_table6(
-        a.out,
-        quick=a.quick,
-        seed=a.seed,
-        actions=actions,
-        frames=a.frames,
-        init=a.init,
-        trials=a.trials,
-    )
+    try:
+        result = run_table6(
+            a.out,
+            quick=a.quick,
+            seed=a.seed,
+            actions=actions,
+            frames=a.frames,
+            init=a.init,
+            trials=a.trials,
+            mht=a.mht,
+        )
+    except InputError as err:  # one line and exit 2, as the CLI does
+        p.error(str(err))
     print(format_tables(result))
     dest = Path("bench/results/table6.json")
     dest.parent.mkdir(parents=True, exist_ok=True)

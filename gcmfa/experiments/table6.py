@@ -177,6 +177,7 @@ def run_table6(
     frames=None,
     init: str = "groundtruth",
     trials: int = 1,
+    mht: dict | None = None,
     progress: bool = True,
 ) -> dict:
     """Run the Table 6 / Table 5 / Fig. 4 experiment; write JSON, markdown and figures.
@@ -192,6 +193,8 @@ def run_table6(
       trials: tracker runs per method with seeds ``seed, seed + 1, ...`` on the same model and
         rendered clip (the trackers are random; one run's mean moves by tens of mm on the hard
         clips, so the table reports the mean over trials and their range).
+      mht: :class:`~gcmfa.tracking.mht.MHTConfig` fields to override (an ablation, e.g.
+        ``{"cluster_weight": 0.0}``); unknown names are refused before any work.
 
     Returns:
       The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
@@ -207,6 +210,12 @@ def run_table6(
 
     if int(trials) < 1:
         raise InputError(f"trials must be >= 1, got {trials}")
+    mht = dict(mht or {})
+    fields = set(MHTConfig.__dataclass_fields__)
+    if set(mht) - fields:
+        raise InputError(
+            f"unknown MHTConfig field(s) {sorted(set(mht) - fields)}; known: {sorted(fields)}"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     st = _settings(quick)
@@ -222,6 +231,7 @@ def run_table6(
         # modes, 32 hypotheses, 1 refined seed each. Measured, walk 07_11, 12 frames: 28.4 mm at
         # 0.041 s/frame, against 28.2 mm at 0.067 s/frame with 6 modes x 2 seeds (APF: 0.058).
         mht_cfg = replace(mht_cfg, max_modes=4, hypotheses_per_mode=32, seeds_per_mode=1)
+    mht_cfg = replace(mht_cfg, **mht)
     result = {
         "settings": {
             **st,
@@ -231,6 +241,7 @@ def run_table6(
             "noise": "realistic",
             "quick": quick,
             "trials": int(trials),
+            "mht": mht,
         },
         "actions": {},
     }
@@ -405,7 +416,7 @@ def format_tables(result: dict) -> str:
         "",
         f"settings: {s['frames']} frames, realistic noise, init={s['init']}, "
         f"particles={s['particles']}, seed={s['seed']}, trials={s.get('trials', 1)}, "
-        f"quick={s['quick']}",
+        f"quick={s['quick']}" + (f", MHT overrides {s['mht']}" if s.get("mht") else ""),
         "",
         "Table 5 analogue: components S and latent dimension d chosen per action",
         "",

@@ -66,3 +66,9 @@ def test_table6_tracks_a_trial_of_a_training_subject(action):
         assert clip in train and "rotateArmsBothBackward" in clip.clip_id
         rest = [c for c in train if c.subject == clip.subject and c.clip_id != clip.clip_id]
         assert any("rotateArmsBothBackward" in c.clip_id for c in rest)
+
+
+def test_unknown_mht_override_is_refused_before_any_work(tmp_path):
+    with pytest.raises(InputError, match="unknown MHTConfig field"):
+        run_table6(tmp_path / "out", mht={"cluster_weigth": 0.0})
+    assert not (tmp_path / "out").exists()
