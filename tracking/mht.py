@@ -504,10 +504,14 @@ class MultipleHypothesisTracker:
             g_sd = c * jnp.broadcast_to(self._motion_sd, p.g.shape)
         else:
             g_sd = c * jnp.sqrt(self._cluster_sd(p.g) ** 2 + self._motion_sd**2)
-        k = p.g.shape[0]
-        spread = jnp.concatenate(
-            [g_sd, jnp.broadcast_to(pel_sd, (k, 3)), jnp.broadcast_to(head_sd, (k, 1))], axis=-1
-        )
+
+        def with_root_sd(g_sd):  # (K', d) latent sds -> (K', d + 4) piece sds
+            k = g_sd.shape[0]
+            return jnp.concatenate(
+                [g_sd, jnp.broadcast_to(pel_sd, (k, 3)), jnp.broadcast_to(head_sd, (k, 1))], -1
+            )
+
+        spread = with_root_sd(g_sd)
         pred = self._pack(p.g, p.pelvis, p.heading)
         parents = self._pack(state.g, state.pelvis, state.heading)
         log_w, clusters = state.log_weight, None
@@ -515,21 +519,19 @@ class MultipleHypothesisTracker:
         if eps > 0:  # the cluster pieces of the prior (MHTConfig.cluster_weight)
             s = self.params.num_components
             b = jnp.argmax(state.log_weight)
-            root = jnp.concatenate([p.pelvis[b], p.heading[b, None]])
-            root_prev = jnp.concatenate([state.pelvis[b], state.heading[b, None]])
-            root_sd = jnp.concatenate([jnp.broadcast_to(pel_sd, (3,)), jnp.reshape(head_sd, (1,))])
             centres = self.params.centres
+
+            def at_best_root(pel, head):  # every cluster centre with mode b's root
+                return self._pack(
+                    centres, jnp.broadcast_to(pel[b], (s, 3)), jnp.broadcast_to(head[b], (s,))
+                )
+
+            # the parents' g is a placeholder: _update gives these candidates zero velocity
             clusters = (
-                jnp.concatenate([centres, jnp.broadcast_to(root, (s, 4))], axis=-1),
-                jnp.concatenate(
-                    [
-                        self._latent_sd,
-                        jnp.broadcast_to(root_sd, (s, 4)),
-                    ],
-                    axis=-1,
-                ),
+                at_best_root(p.pelvis, p.heading),
+                with_root_sd(self._latent_sd),
                 jnp.log(eps) + jnp.log(self.params.weights),
-                jnp.concatenate([centres, jnp.broadcast_to(root_prev, (s, 4))], axis=-1),
+                at_best_root(state.pelvis, state.heading),
             )
             log_w = log_w + jnp.log1p(-eps)
         new, info = self._update(
