@@ -20,6 +20,7 @@ a subsample of training poses (APF/GPLVM initialisation, GPLVM fit). It is saved
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from collections.abc import Callable, Iterable
@@ -238,6 +239,9 @@ class TrackResult(NamedTuple):
     seconds: np.ndarray
 
 
+_NO_FRAME = object()  # sentinel: an empty observation stream
+
+
 def run_tracker(
     tracker,
     observations: Iterable,
@@ -249,7 +253,8 @@ def run_tracker(
 
     Args:
       tracker: an object with ``init`` and ``step`` (see the module docstring).
-      observations: per frame a ``FrameObservation`` or ``None`` (no usable silhouette).
+      observations: per frame a ``FrameObservation`` or ``None`` (no usable silhouette); any
+        iterable, consumed one frame at a time.
       key: PRNG key.
       start: the frame-0 state for ``--init-from-groundtruth``; ``None``: from the silhouettes.
       progress: show a tqdm bar on stderr.
@@ -258,16 +263,18 @@ def run_tracker(
       :class:`TrackResult`. ``seconds_per_frame`` is the median wall time of the frames after the
       first two (which include compilation), or the mean if there are fewer than four.
     """
-    obs_list = list(observations)
-    if not obs_list:
+    frames = iter(observations)  # streamed: a long sequence is never held in memory at once
+    first = next(frames, _NO_FRAME)
+    if first is _NO_FRAME:
         raise InputError("sequence: no frames")
-    if obs_list[0] is None and start is None:
+    if first is None and start is None:
         raise InputError("frame 0: no usable silhouette to initialise from")
-    it = obs_list
+    it = itertools.chain([first], frames)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(obs_list, desc="track", leave=False)
+        total = len(observations) if hasattr(observations, "__len__") else None
+        it = tqdm(it, desc="track", leave=False, total=total)
     estimates, seconds, observed = [], [], []
     state = None
     for t, obs in enumerate(it):

@@ -205,12 +205,23 @@ def sequence_skeleton(gt):
     return default_skeleton()
 
 
-def load_observations(seq, num_frames: int | None = None, seed: int = 0):
-    """Per-frame observations of a sequence (``None`` for frames without a usable silhouette)."""
+def iter_observations(seq, num_frames: int | None = None, seed: int = 0):
+    """Per-frame observations of a sequence, read one frame at a time (``None`` for frames
+    without a usable silhouette).
+
+    A generator, because a frame's distance transforms take C x H x W floats (3.7 MB for three
+    640 x 480 cameras): a HumanEva trial of 1200 frames held at once would take 4.4 GB.
+    """
     from gcmfa.tracking.observations import load_frame
 
     n = seq.num_frames if num_frames is None else min(num_frames, seq.num_frames)
-    return [load_frame(seq, t, seed=seed) for t in range(n)]
+    for t in range(n):
+        yield load_frame(seq, t, seed=seed)
+
+
+def load_observations(seq, num_frames: int | None = None, seed: int = 0):
+    """All per-frame observations as a list, for tracking one sequence several times."""
+    return list(iter_observations(seq, num_frames, seed))
 
 
 def track_sequence(
@@ -246,7 +257,7 @@ def track_sequence(
     skeleton = sequence_skeleton(gt)
     cameras = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), seq.cameras)
     log_lik = make_log_likelihood_fn(skeleton, cameras, body_from_skeleton(skeleton))
-    obs = observations if observations is not None else load_observations(seq, num_frames, seed)
+    obs = observations if observations is not None else iter_observations(seq, num_frames, seed)
     start = None
     if init_from_groundtruth:
         if gt is None:

@@ -15,7 +15,7 @@ named in the tables):
    the paper follows: the same subjects, other trials; walk 07_11, jog 09_11, box 02_05[1300:]);
    where the registry tests only another subject (throw_catch and gesture: HDM05 actor tr) a
    training trial of the same motion is held out of the fit and tracked instead
-   (:func:`test_clip`), because a test pose far from every training pose is a floor no latent
+   (:func:`choose_test_clip`), because a test pose far from every training pose is a floor no latent
    prior can go below (measured, gesture tr_014: the best latent point for the true markers is
    74 mm from them, the nearest training pose 99 mm). The tables name the clip and the protocol;
 3. track it with the MHT, the APF (5 x 500) and the GPLVM-PF (500), all with the same likelihood
@@ -121,7 +121,7 @@ def _clip_class(clip_id: str) -> str:
     return re.sub(r"^hdm05/HDM_[a-z]{2}_|_\d+$", "", clip_id)
 
 
-def test_clip(action: str):
+def choose_test_clip(action: str):
     """The Table 6 test clip of an action, its protocol, and the training clips it holds out.
 
     The registry's first test clip of a training subject (``"same subject"``); otherwise, where
@@ -247,7 +247,7 @@ def run_table6(
     }
     for action in acts:
         tic = time.perf_counter()
-        clip, protocol, held_out = test_clip(action)
+        clip, protocol, held_out = choose_test_clip(action)
         clip_id = clip.clip_id
         params, prior, model_path, t5 = _fit_action(action, out, st, seed, held_out)
         seq = _render_test(action, clip, out, st["frames"], seed)

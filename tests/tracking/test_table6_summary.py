@@ -52,10 +52,10 @@ def test_trials_must_be_positive(tmp_path):
 
 @pytest.mark.parametrize("action", ["walk", "gesture"])
 def test_table6_tracks_a_trial_of_a_training_subject(action):
-    from gcmfa.experiments.table6 import test_clip
+    from gcmfa.experiments.table6 import choose_test_clip
     from gcmfa.tracking.datasets import action_clips
 
-    clip, protocol, held_out = test_clip(action)
+    clip, protocol, held_out = choose_test_clip(action)
     train = action_clips(action, "train")
     if action == "walk":  # the registry has a same-subject test trial: nothing is held out
         assert protocol == "same subject" and held_out == ()
