@@ -1,7 +1,7 @@
 """Table 6 / Table 5 / Fig. 4 analogue: MHT vs APF vs GPLVM-PF on rendered held-out mocap.
 
 Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--trials R] [--frames T]
-                              [--actions a,b] [--mht JSON]
+                              [--actions a,b] [--mht JSON] [--body-variation SD]
 Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays, and bench/results/table6.json.
 """
 
@@ -27,6 +27,12 @@ def main() -> None:
         help="MHTConfig overrides as JSON, e.g. '{\"cluster_weight\": 0}' (an ablation)",
     )
     p.add_argument("--frames", type=int, default=None)
+    p.add_argument(
+        "--body-variation",
+        type=float,
+        default=0.0,
+        help="render from a body whose part radii differ by exp(SD z) from the trackers'",
+    )
     p.add_argument("--actions", default=None, help="comma list (default: all)")
     p.add_argument("--init", default="groundtruth", choices=["groundtruth", "silhouettes"])
     a = p.parse_args()
@@ -41,6 +47,7 @@ def main() -> None:
             init=a.init,
             trials=a.trials,
             mht=a.mht,
+            body_variation=a.body_variation,
         )
     except InputError as err:  # one line and exit 2, as the CLI does
         p.error(str(err))

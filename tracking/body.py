@@ -186,6 +186,27 @@ def body_from_skeleton(skeleton, radius_fractions=None) -> BodyModel:
     return body_from_joints(rest, sk.SEGMENTS, sk.JOINT_NAMES, radius_fractions)
 
 
+def vary_body(body: BodyModel, sd: float, rng: np.random.Generator) -> BodyModel:
+    """A subject whose flesh and clothes differ from the tracker's capsules.
+
+    Each part's two radii are scaled by one factor ``exp(sd z)``, ``z ~ N(0, 1)`` independently
+    per part (left and right too: clothes and muscle are not symmetric), so the rendered
+    silhouettes come from a body the trackers do not know, as on real video where the capsule
+    model is fitted by hand. Axis lengths stay those of the skeleton (HumanEva measures them).
+
+    Args:
+      body: the capsules of :func:`body_from_skeleton`.
+      sd: standard deviation of the log scale factor (0: ``body`` unchanged).
+      rng: the generator of the factors.
+    """
+    if not np.isfinite(sd) or sd < 0:
+        raise InputError(f"body variation must be a finite number >= 0, got {sd}")
+    if sd == 0:
+        return body
+    f = np.exp(sd * rng.standard_normal(len(body.radius_start)))
+    return body._replace(radius_start=body.radius_start * f, radius_end=body.radius_end * f)
+
+
 def sample_surface_points(parts: BodyParts, num_along: int = 5, num_around: int = 8):
     """Points on the capsules' surfaces (for tests: every one must fall inside the silhouette).
 

@@ -197,6 +197,7 @@ def render_sequence(
     fps: float = 60.0,
     noise="none",
     seed: int = 0,
+    body_variation: float = 0.0,
     source: str = "",
     recentre: bool = True,
     first_frame: int = 0,
@@ -218,6 +219,10 @@ def render_sequence(
       width, height, fps: image size and frame rate.
       noise: a level name or :class:`~gcmfa.tracking.silhouette_noise.NoiseParams`.
       seed: noise seed.
+      body_variation: sd of the log scale of each part's radii in the *rendered* body
+        (:func:`~gcmfa.tracking.body.vary_body`; drawn from ``default_rng((seed, 2**31 - 1))``);
+        0: the silhouettes are those of the trackers' own capsules. The rendered radii are in
+        ``meta.json``.
       source: recorded in ``meta.json``.
       recentre: move the clip to the centre of the capture area and onto the floor
         (:func:`place_in_capture_area`); the offset is applied to the ground truth too and
@@ -234,7 +239,7 @@ def render_sequence(
     from tqdm import tqdm
 
     from gcmfa.tracking import skeleton as sk
-    from gcmfa.tracking.body import body_from_skeleton
+    from gcmfa.tracking.body import body_from_skeleton, vary_body
     from gcmfa.tracking.camera import default_rig
     from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
     from gcmfa.tracking.sequence import write_sequence
@@ -259,7 +264,9 @@ def render_sequence(
     offset = place_in_capture_area(joints) if recentre else np.zeros(3)
     joints = joints + offset
     pelvis = pelvis + offset
-    body = body_from_skeleton(skeleton)
+    body = vary_body(
+        body_from_skeleton(skeleton), body_variation, np.random.default_rng((seed, 2**31 - 1))
+    )
     feet = [sk.JOINT_NAMES.index(n) for n in ("l_ankle", "r_ankle", "l_toe", "r_toe")]
     outlines = outline_points(joints, body, cameras)  # (T, C, P, K, 2)
     u, v = outlines[..., 0], outlines[..., 1]
@@ -305,6 +312,7 @@ def render_sequence(
             "world_offset_mm": [float(v) for v in offset],
             "frames_partly_out_of_view": partly_out,
             "noise_params": dataclasses.asdict(params),
+            "body_variation": float(body_variation),
             "body_radii_mm": {
                 "start": [float(r) for r in body.radius_start],
                 "end": [float(r) for r in body.radius_end],

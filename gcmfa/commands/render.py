@@ -60,6 +60,16 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="keep the clip's own world position (default: centre it in the capture area)",
     )
+    p.add_argument(
+        "--body-variation",
+        type=float,
+        default=0.0,
+        metavar="SD",
+        help=(
+            "render a body the trackers do not know: each part's radii scaled by exp(SD z), "
+            "z ~ N(0, 1) (default 0: the trackers' own capsules)"
+        ),
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=run)
@@ -167,6 +177,7 @@ def run(args) -> int:
         fps=float(motion.fps),
         noise=args.noise,
         seed=args.seed,
+        body_variation=args.body_variation,
         source=source,
         recentre=not args.no_recentre,
         first_frame=start,
@@ -182,6 +193,7 @@ def run(args) -> int:
         "height": meta["height"],
         "fps": meta["fps"],
         "noise": meta["noise"],
+        "body_variation": meta["body_variation"],
         "dropped": meta["dropped"],
         "frames_partly_out_of_view": meta["frames_partly_out_of_view"],
         "seed": args.seed,

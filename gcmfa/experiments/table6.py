@@ -56,9 +56,13 @@ def _settings(quick: bool) -> dict:
     # best latent point for the true markers of CMU 09_11: 20 mm at S = 12, d = 5; 16 mm at
     # S = 16, d = 8 on 1500 frames) but the MHT searches a larger latent space with the same
     # budget and did worse (walk 07_11, 40 frames: 55 mm at S <= 16, d <= 6 against 31 mm).
+    # 200 frames: the paper's Table 6 is "computed over 200 tracked frames"; shorter clips are
+    # tracked whole (walk 07_11 has 156, jog 09_11 81, gesture mm_013 31). Drift and lost modes
+    # show only on long clips (throw_catch mm_011, MHT: 51 mm over the first 40 frames, 184 mm
+    # over the last 40 of 200).
     return dict(
         actions=None,
-        frames=60,
+        frames=200,
         particles=500,
         train_frames=1000,
         max_components=12,
@@ -149,7 +153,9 @@ def choose_test_clip(action: str):
     return test[0], "cross subject", ()
 
 
-def _render_test(action: str, clip, out: Path, frames: int, seed: int) -> Path:
+def _render_test(
+    action: str, clip, out: Path, frames: int, seed: int, body_variation: float = 0.0
+) -> Path:
     from gcmfa.tracking.datasets import load_clip
     from gcmfa.tracking.render import render_sequence
 
@@ -164,6 +170,7 @@ def _render_test(action: str, clip, out: Path, frames: int, seed: int) -> Path:
         m.skeleton,
         noise="realistic",
         seed=seed,
+        body_variation=body_variation,
         source=clip.clip_id,
     )
     return seq
@@ -178,6 +185,7 @@ def run_table6(
     init: str = "groundtruth",
     trials: int = 1,
     mht: dict | None = None,
+    body_variation: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Run the Table 6 / Table 5 / Fig. 4 experiment; write JSON, markdown and figures.
@@ -195,6 +203,8 @@ def run_table6(
         clips, so the table reports the mean over trials and their range).
       mht: :class:`~gcmfa.tracking.mht.MHTConfig` fields to override (an ablation, e.g.
         ``{"cluster_weight": 0.0}``); unknown names are refused before any work.
+      body_variation: render the test clips from a body whose part radii differ from the
+        trackers' (:func:`~gcmfa.tracking.body.vary_body`); 0: the trackers' own capsules.
 
     Returns:
       The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
@@ -210,6 +220,8 @@ def run_table6(
 
     if int(trials) < 1:
         raise InputError(f"trials must be >= 1, got {trials}")
+    if not np.isfinite(body_variation) or body_variation < 0:
+        raise InputError(f"body variation must be a finite number >= 0, got {body_variation}")
     mht = dict(mht or {})
     fields = set(MHTConfig.__dataclass_fields__)
     if set(mht) - fields:
@@ -242,6 +254,7 @@ def run_table6(
             "quick": quick,
             "trials": int(trials),
             "mht": mht,
+            "body_variation": float(body_variation),
         },
         "actions": {},
     }
@@ -250,7 +263,7 @@ def run_table6(
         clip, protocol, held_out = choose_test_clip(action)
         clip_id = clip.clip_id
         params, prior, model_path, t5 = _fit_action(action, out, st, seed, held_out)
-        seq = _render_test(action, clip, out, st["frames"], seed)
+        seq = _render_test(action, clip, out, st["frames"], seed, body_variation)
         gt = read_groundtruth(seq)
         obs = load_observations(open_sequence(seq), seed=seed)
         entry = {
@@ -416,7 +429,13 @@ def format_tables(result: dict) -> str:
         "",
         f"settings: {s['frames']} frames, realistic noise, init={s['init']}, "
         f"particles={s['particles']}, seed={s['seed']}, trials={s.get('trials', 1)}, "
-        f"quick={s['quick']}" + (f", MHT overrides {s['mht']}" if s.get("mht") else ""),
+        f"quick={s['quick']}"
+        + (f", MHT overrides {s['mht']}" if s.get("mht") else "")
+        + (
+            f", rendered body radii varied (log sd {s['body_variation']})"
+            if s.get("body_variation")
+            else ""
+        ),
         "",
         "Table 5 analogue: components S and latent dimension d chosen per action",
         "",

@@ -103,6 +103,20 @@ def test_noise_is_seeded(tmp_path, capsys):
     assert differ
 
 
+def test_body_variation_renders_a_body_the_trackers_do_not_know(tmp_path, capsys):
+    """Radii scaled by exp(sd z) per part (both ends alike), seeded; silhouettes change."""
+    args = ("--frames", "0:2", "--noise", "none", "--width", "320", "--height", "240")
+    a, sa = _render(tmp_path, capsys, "a", *args, "--seed", "3")
+    b, sb = _render(tmp_path, capsys, "b", *args, "--seed", "3", "--body-variation", "0.3")
+    assert sa["body_variation"] == 0.0 and sb["body_variation"] == 0.3
+    ra, rb = (json.loads((p / "meta.json").read_text())["body_radii_mm"] for p in (a, b))
+    z = np.random.default_rng((3, 2**31 - 1)).standard_normal(len(ra["start"]))
+    for end in ("start", "end"):
+        np.testing.assert_allclose(np.array(rb[end]) / ra[end], np.exp(0.3 * z), rtol=1e-9)
+    pngs = sorted(p.relative_to(a) for p in a.rglob("*.png"))
+    assert any((a / p).read_bytes() != (b / p).read_bytes() for p in pngs)
+
+
 def test_registry_clip(tmp_path, capsys, monkeypatch):
     """MOCAP as ACTION:CLIP from the dataset registry (a suffix of the clip id is enough)."""
     monkeypatch.setenv("GCMFA_DATA", str(_data_root()))
@@ -132,6 +146,8 @@ def test_overlay_png(clean_seq, tmp_path):
         (["--frames", "5:2"], "selects no frame"),
         (["--frames", "x"], "expected A:B"),
         (["--cameras", "BAD"], "22 numbers"),
+        (["--body-variation", "-0.1"], "body variation must be"),
+        (["--body-variation", "nan"], "body variation must be"),
     ],
 )
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):

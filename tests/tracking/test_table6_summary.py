@@ -72,3 +72,10 @@ def test_unknown_mht_override_is_refused_before_any_work(tmp_path):
     with pytest.raises(InputError, match="unknown MHTConfig field"):
         run_table6(tmp_path / "out", mht={"cluster_weigth": 0.0})
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("sd", [-0.1, float("nan")])
+def test_bad_body_variation_is_refused_before_any_work(tmp_path, sd):
+    with pytest.raises(InputError, match="body variation must be"):
+        run_table6(tmp_path / "out", body_variation=sd)
+    assert not (tmp_path / "out").exists()
