@@ -134,7 +134,9 @@ class MHTConfig:
         from where the training poses are. Measured on the Table 6 models and clips (40 frames,
         tracker seeds 0 and 1): off / eps = 0.3 gave jog 81.3 / 52.8, throw_catch 101.0 / 44.0,
         box 40.2 / 36.0, walk 31.3 / 31.3 mm; gesture swung from 108 to 242 mm with the seed
-        alone, 150-160 mm with the pieces; eps = 0.05 and 0.5 were within those spreads.
+        alone, 150-160 mm with the pieces; eps = 0.05 and 0.5 were within those spreads. The Table 6
+        run over 200 frames, 3 seeds (README), off / on: walk 39.3 / 37.5, jog 65.5 / 51.4,
+        throw_catch 152.9 / 78.9, gesture 158.8 / 151.8, box 51.9 / 38.5 mm.
       cluster_hypotheses: samples per cluster piece (the best one is refined). 16: 40 gave the
         same errors for a third more time per frame.
       dtype: float dtype.
