@@ -2,7 +2,8 @@
 
 Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--trials R] [--frames T]
                               [--actions a,b] [--mht JSON] [--body-variation SD]
-Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays, and bench/results/table6.json.
+Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays; the default DIR's JSON is also copied to
+bench/results/table6.json (an ablation or a variant in another DIR leaves that copy alone).
 """
 
 import argparse
@@ -13,11 +14,13 @@ from pathlib import Path
 from gcmfa.errors import InputError
 from gcmfa.experiments.table6 import format_tables, run_table6
 
+DEFAULT_OUT = "bench/results/table6"
+
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--out", default="bench/results/table6")
+    p.add_argument("--out", default=DEFAULT_OUT)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--trials", type=int, default=1, help="tracker seeds per method (>= 1)")
     p.add_argument(
@@ -52,10 +55,8 @@ def main() -> None:
     except InputError as err:  # one line and exit 2, as the CLI does
         p.error(str(err))
     print(format_tables(result))
-    dest = Path("bench/results/table6.json")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    if Path(a.out) / "table6.json" != dest:
-        shutil.copyfile(Path(a.out) / "table6.json", dest)
+    if Path(a.out).resolve() == Path(DEFAULT_OUT).resolve() and not a.quick:
+        shutil.copyfile(Path(a.out) / "table6.json", Path("bench/results/table6.json"))
     print(json.dumps({a_: e["targets"] for a_, e in result["actions"].items()}))
 
 
