@@ -186,6 +186,14 @@ def body_from_skeleton(skeleton, radius_fractions=None) -> BodyModel:
     return body_from_joints(rest, sk.SEGMENTS, sk.JOINT_NAMES, radius_fractions)
 
 
+def check_body_variation(sd: float) -> float:
+    """``sd`` of :func:`vary_body` as a float, or a one-line :class:`InputError`."""
+    sd = float(sd)
+    if not np.isfinite(sd) or sd < 0:
+        raise InputError(f"body variation must be a finite number >= 0, got {sd}")
+    return sd
+
+
 def vary_body(body: BodyModel, sd: float, rng: np.random.Generator) -> BodyModel:
     """A subject whose flesh and clothes differ from the tracker's capsules.
 
@@ -199,9 +207,7 @@ def vary_body(body: BodyModel, sd: float, rng: np.random.Generator) -> BodyModel
       sd: standard deviation of the log scale factor (0: ``body`` unchanged).
       rng: the generator of the factors.
     """
-    if not np.isfinite(sd) or sd < 0:
-        raise InputError(f"body variation must be a finite number >= 0, got {sd}")
-    if sd == 0:
+    if check_body_variation(sd) == 0:
         return body
     f = np.exp(sd * rng.standard_normal(len(body.radius_start)))
     return body._replace(radius_start=body.radius_start * f, radius_end=body.radius_end * f)

@@ -212,6 +212,7 @@ def run_table6(
     """
     from gcmfa.atomic import atomic_file
     from gcmfa.errors import InputError
+    from gcmfa.tracking.body import check_body_variation
     from gcmfa.tracking.datasets import ACTIONS, registry
     from gcmfa.tracking.evaluate import evaluate_result
     from gcmfa.tracking.mht import MHTConfig
@@ -220,8 +221,7 @@ def run_table6(
 
     if int(trials) < 1:
         raise InputError(f"trials must be >= 1, got {trials}")
-    if not np.isfinite(body_variation) or body_variation < 0:
-        raise InputError(f"body variation must be a finite number >= 0, got {body_variation}")
+    body_variation = check_body_variation(body_variation)  # before minutes of fitting
     mht = dict(mht or {})
     fields = set(MHTConfig.__dataclass_fields__)
     if set(mht) - fields:
