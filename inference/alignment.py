@@ -177,6 +177,7 @@ def fit_post_coordination(
     noise: str = "diagonal",
     tries_per_parent: int = 1,
     split_axes: int = 0,
+    merge_tries: int = 0,
     restarts: int = 1,
     progress=None,
     **_unused,
@@ -189,9 +190,10 @@ def fit_post_coordination(
     $\\|E[\\Lambda_{s,:j}]\\|^2$ (local $z \\sim N(0, I)$) against the mean noise variance. Each
     component contributes its d largest columns as local coordinates to the alignment.
     ``init`` only names the k-means space of fixed-S starts (VBMFA has no global coordinates).
-    ``tries_per_parent``, ``split_axes`` and ``restarts`` (keep the VBMFA fit with the highest
-    bound over seeds ``seed, seed + 1, ...``) set the split search as for the VBGCMFA (defaults:
-    Beal's rule, one run).
+    ``tries_per_parent``, ``split_axes``, ``merge_tries`` (SMEM merges ranked by the cosine of
+    the responsibilities) and ``restarts`` (keep the VBMFA fit with the highest bound over seeds
+    ``seed, seed + 1, ...``) set the split search as for the VBGCMFA (defaults: Beal's rule, no
+    merges, one run).
 
     Returns:
       :class:`gcmfa.inference.selection.FitOutput`; ``fitted.params`` has full (S, d, d) latent
@@ -243,6 +245,7 @@ def fit_post_coordination(
             select_components=not fixed,
             tries_per_parent=tries_per_parent,
             split_axes=split_axes,
+            merge_tries=merge_tries,
             progress=progress,
         )
 

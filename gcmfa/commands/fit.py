@@ -1,7 +1,7 @@
 """``gcmfa fit``, ``gcmfa embed`` and ``gcmfa reconstruct``.
 
 ``gcmfa fit DATA --out MODEL [--max-components K] [--max-latent-dim DMAX]
-[--components S --latent-dim d] [--method vbgcmfa|post-coordination] [--init lle|pca] [--seed N] [--restarts R]
+[--components S --latent-dim d] [--method vbgcmfa|post-coordination] [--init lle|pca] [--seed N] [--restarts R] [--merge-tries M]
 [--json]`` learns a model (with model selection unless S and d are both given) and writes it with
 :func:`gcmfa.inference.io.save_model`. DATA is ``.npy``, ``.npz`` (array ``X`` or ``pose``; the
 ``pose_layout`` of a ``gcmfa data export`` file is carried into the model header) or ``.csv``,
@@ -54,7 +54,8 @@ def register_method(name: str, fn) -> None:
     """Register a fit method ``fn(x (N, D) ndarray, options: dict) -> FitOutput``.
 
     ``options`` holds ``max_components, max_latent_dim, components, latent_dim, init, seed,
-    restarts, max_iter, tol, dtype, noise, progress``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
+    restarts, max_iter, tol, dtype, noise, progress`` and, when ``--merge-tries`` is given,
+    ``merge_tries``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
     carries the :class:`gcmfa.inference.io.FittedModel` and the ``--json`` summary.
     """
     FIT_METHODS[name] = fn
@@ -176,6 +177,14 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--restarts", type=int, default=1, help="repeat with seeds seed.. and keep the highest F"
     )
+    p.add_argument(
+        "--merge-tries",
+        type=int,
+        default=None,
+        metavar="M",
+        help="merge proposals when the split search stops (default: 3 for vbgcmfa, 0 for "
+        "post-coordination, Beal's search; 0 turns them off)",
+    )
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps per re-convergence")
     p.add_argument("--tol", type=float, default=1e-6, help="relative change of F to stop")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
@@ -229,6 +238,8 @@ def _validate_structure(args) -> None:
 
 def run_fit(args) -> int:
     _validate_structure(args)
+    if args.merge_tries is not None and args.merge_tries < 0:
+        raise InputError(f"--merge-tries: must be a non-negative integer, got {args.merge_tries}")
     _load_optional_methods()
     if args.method not in FIT_METHODS:
         raise InputError(
@@ -268,6 +279,8 @@ def run_fit(args) -> int:
         noise=args.noise,
         progress=progress,
     )
+    if args.merge_tries is not None:  # otherwise each method's own default
+        options["merge_tries"] = args.merge_tries
     t0 = time.perf_counter()
     out = FIT_METHODS[args.method](x, options)
     seconds = time.perf_counter() - t0

@@ -60,6 +60,8 @@ def test_fit_embed_reconstruct(data_file, capsys):
         "seconds",
         "splits_tried",
         "splits_accepted",
+        "merges_tried",
+        "merges_accepted",
     ):
         assert key in summary
     assert summary["splits_tried"] == 0 and summary["iterations"] >= 1
@@ -141,6 +143,9 @@ def test_bad_inputs(tmp_path, capsys, data_file):
     _bad(capsys, ["fit", str(data_file[1]), "--out", str(out), "--method", "nope"], out)
     assert "--restarts" in _bad(
         capsys, ["fit", str(data_file[1]), "--out", str(out), "--restarts", "0"], out
+    )
+    assert "--merge-tries" in _bad(
+        capsys, ["fit", str(data_file[1]), "--out", str(out), "--merge-tries", "-1"], out
     )
 
 

@@ -118,8 +118,16 @@ def test_history_audit(recovery):
         assert r.accepted == rose
     accepted = [r for r in history if r.accepted and r.proposal == "split"]
     assert len(accepted) == out.summary["splits_accepted"] >= 2
-    # the bound of the kept model only ever rises along accepted splits
-    path = [history[0].elbo_after] + [r.elbo_after for r in accepted]
+    # merges (on by default, merge_tries=3): counted, and accepted iff F rose
+    merges = [r for r in history if r.proposal == "merge"]
+    assert len(merges) == out.summary["merges_tried"] >= 1
+    assert sum(r.accepted for r in merges) == out.summary["merges_accepted"]
+    for r in merges:
+        assert r.accepted == bool(np.isfinite(r.elbo_after) and r.elbo_after > r.elbo_before)
+    # the bound of the kept model only ever rises along accepted splits and merges
+    path = [history[0].elbo_after] + [
+        r.elbo_after for r in history if r.accepted and r.proposal in ("split", "merge")
+    ]
     assert np.all(np.diff(path) > 0)
     # the saved history is JSON-able and matches
     assert out.fitted.history[0]["proposal"] == "initial"

@@ -1,0 +1,94 @@
+"""Merge moves of model selection (SMEM-style, ``select_structure(merge_tries=...)``): the proposal,
+the two merge criteria, and the acceptance rule (a merge is kept iff F rose). The audit of merges
+inside a whole selection run is in test_selection.py (the recovery fit has them on by default)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcmfa.inference.selection import GCMFABackend, VBMFABackend, _merge_pass, merge_components
+from gcmfa.models.types import GCMFAConfig
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _planes(n=150, gap=3.0, seed=0):
+    """Two parallel unit squares in 3-D (z = 0 and z = gap), points and their (u, v) coordinates."""
+    rng = np.random.default_rng(seed)
+    uv = rng.random((2 * n, 2))
+    z = np.repeat([0.0, gap], n)
+    x = np.c_[uv, z] + 0.02 * rng.standard_normal((2 * n, 3))
+    return x, uv, np.repeat([0, 1], n)
+
+
+def _hard(labels, k):
+    return jnp.asarray(np.eye(k)[labels])
+
+
+def test_merge_components_moves_the_responsibilities():
+    rng = np.random.default_rng(1)
+    resp = jnp.asarray(np.c_[rng.dirichlet(np.ones(3), 20), np.zeros(20)])
+    new = np.asarray(merge_components(resp, 2, 0))
+    np.testing.assert_allclose(new[:, 2], np.asarray(resp[:, 2] + resp[:, 0]))
+    np.testing.assert_array_equal(new[:, 0], 0.0)
+    np.testing.assert_array_equal(new[:, 1], np.asarray(resp[:, 1]))
+    np.testing.assert_allclose(new.sum(1), 1.0)
+
+
+def test_merge_score_flags_components_folded_onto_one_latent_region():
+    # Plane A split in two halves laid side by side in g (a consistent embedding), plane B given
+    # the same latent coordinates as A (a fold: Eq. 7 cannot tell B's points from A's).
+    x, uv, plane = _planes()
+    half = (uv[:, 0] > 0.5).astype(int)
+    labels = np.where(plane == 0, half, 2)  # A-left 0, A-right 1, B 2
+    backend = GCMFABackend(
+        x, GCMFAConfig(4, 2, 3), dtype=jnp.float64, max_iter=3, noise="isotropic"
+    )
+    resp = jnp.concatenate([_hard(labels, 3), jnp.zeros((len(x), 1))], axis=1)
+    active = jnp.array([True, True, True, False])
+    fit = backend.fit(resp, jnp.asarray(uv - 0.5), None, active, None)
+    m = backend.merge_scores(fit)
+    np.testing.assert_allclose(m, m.T)
+    assert np.all(m[3] == 0) and np.all(m[:, 3] == 0)
+    # the folded pairs cost the reconstruction far more than the consistent neighbours
+    assert min(m[0, 2], m[1, 2]) > 1000 * m[0, 1]
+
+
+def test_vbmfa_merge_score_is_the_responsibility_cosine():
+    x, _, plane = _planes(n=40)
+    backend = VBMFABackend(x, GCMFAConfig(3, 2, 3), dtype=jnp.float64, max_iter=5)
+    rng = np.random.default_rng(2)
+    fit = backend.fit(jnp.asarray(np.c_[rng.dirichlet(np.ones(2), len(x)), np.zeros(len(x))]))
+    r = np.asarray(backend.resp(fit))[:, :2]
+    m = backend.merge_scores(fit)
+    cos = r[:, 0] @ r[:, 1] / np.linalg.norm(r[:, 0]) / np.linalg.norm(r[:, 1])
+    np.testing.assert_allclose(m[0, 1], cos, rtol=1e-10)
+    np.testing.assert_allclose(np.diag(m), 0.0)
+    np.testing.assert_allclose(m[:, 2], 0.0)
+
+
+def test_merge_pass_rejoins_a_plane_cut_in_two():
+    # One flat plane fitted by two components: one factor analyser explains it, so merging
+    # them must raise F, and the pass keeps the merge and records it.
+    x, uv, plane = _planes()
+    x, uv = x[plane == 0], uv[plane == 0]
+    backend = GCMFABackend(
+        x, GCMFAConfig(3, 2, 3), dtype=jnp.float64, max_iter=200, tol=1e-7, noise="isotropic"
+    )
+    resp = jnp.concatenate([_hard((uv[:, 0] > 0.5).astype(int), 2), jnp.zeros((len(x), 1))], 1)
+    fit = backend.fit(resp, jnp.asarray(uv - 0.5), None, jnp.array([True, True, False]), None)
+    history, sweeps = [], [0]
+    merged, tried, accepted = _merge_pass(
+        backend, fit, 2, lambda f: backend.latent(f), 1.0, history, sweeps, history.append
+    )
+    assert accepted and tried == 1
+    assert backend.active(merged).sum() == 1
+    assert merged.elbo > fit.elbo
+    (rec,) = history
+    assert rec.proposal == "merge" and rec.accepted
+    assert rec.elbo_before == fit.elbo and rec.elbo_after == merged.elbo
+    # nothing left to merge: the pass tries nothing and keeps the fit
+    again, tried, accepted = _merge_pass(
+        backend, merged, 2, lambda f: backend.latent(f), 1.0, history, sweeps, history.append
+    )
+    assert again is merged and tried == 0 and not accepted
