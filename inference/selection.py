@@ -651,8 +651,11 @@ def select_structure(
         longest axis, and on a strip-like component (Roweis' S-curve: height 5 against a 1.2
         arc per component at S = 8) cutting across the long flat axis never raises F, so the
         search stops before the curvature is covered. Measured on that seed (0) with
-        ``split_axes=2``: S 8 -> 12 and F -4140 -> -4075, but the Eq. 6-7 reconstruction got
-        worse (x 1.3x -> 2.6x the noise floor), so it is off by default.
+        ``split_axes=2`` and no merges: S 8 -> 12 and F -4140 -> -4075, but the Eq. 6-7
+        reconstruction got worse (x 1.3x -> 2.6x the noise floor, a fold); with
+        ``merge_tries=3``, which undoes such folds, F and the reconstruction both improved on
+        seeds 0 and 4, but on seed 2 a late split made a fold that F prefers (+6.6 nats) and
+        no merge undoes (z 3.3x the floor), so it stays off (:func:`fit_vbgcmfa`).
       search_after_pruning: when the final ARD pruning masks a dimension, resume the split search
         at the pruned structure (and prune again when it stops). Why: a dimension the rule reads
         as dead still costs its share of the bound in every component, so splits judged at
@@ -955,10 +958,14 @@ def fit_vbgcmfa(
     ``max_latent_dim`` (:func:`select_structure`).
 
     ``merge_tries`` (default 3): merge proposals when the split search stops
-    (:func:`select_structure`); 0 is the split-and-death search alone. Measured: on the Roweis
+    (:func:`select_structure`); 0 gives Beal's births and deaths alone. Measured: on the Roweis
     S-curve (data seed 2) a merge raised F from -4067 to -4042 and took the reconstruction of x from
     2.0x to 1.2x the noise floor; on the five Table 6 mocap actions (1000 frames, S <= 12, d <= 5)
-    no merge raised F, so those fits are unchanged.
+    no merge raised F, so those fits are unchanged. ``split_axes`` stays 0 (Beal's random
+    directions) although ``split_axes=2`` raised F on all five mocap actions (by 722 to 3753
+    nats) and on Roweis seeds 0 and 4: on Roweis seed 2 it accepted a split that folds the
+    embedding (F +6.6 nats, z at 3.3x the noise floor) which no merge undoes, and its effect on
+    tracking is not measured.
 
     ``restarts`` > 1 repeats the whole procedure with seeds ``seed, seed + 1, ...`` (the
     initialisation's k-means / embedding seeds and the split draws) and keeps the fit with the

@@ -58,7 +58,7 @@ print(f"chosen S = {S}, d = {d}, F = {out.summary['elbo']:.2f}")
 
 # %% [markdown]
 # ## F over the selection steps
-# Each record is one proposal (split or death) re-converged by CAVI; green = accepted.
+# Each record is one proposal (split, merge or death) re-converged by CAVI; green = accepted.
 
 # %%
 history = out.fitted.history
