@@ -21,9 +21,11 @@ The procedure (paper Sect. 5.1.1; DESIGN §4; Beal's VBMFA birth/death, notes/mo
 5a. **Merge** (optional, ``merge_tries``; SMEM, Ueda et al. 2000): when the split search stops, the
    pairs the backend's ``merge_scores`` ranks highest are merged one at a time (the responsibilities
    of one join the other's, :func:`merge_components`) and re-converged; the first merge that raises
-   F is kept and the split search resumes. The VBGCMFA ranks pairs by what blending them costs the
-   Eq. 7 reconstruction (components folded onto one latent region), the VBMFA by the cosine of their
-   responsibilities (SMEM's criterion).
+   F is kept and the split search resumes. If merging the top pair alone lowers F, it is combined
+   with a split of a badly fitted component into the freed slot (SMEM's split-and-merge, S
+   unchanged; the best candidate is kept if it raises F). The VBGCMFA ranks pairs by what blending
+   them costs the Eq. 7 reconstruction (components folded onto one latent region), the VBMFA by the
+   cosine of their responsibilities (SMEM's criterion).
 6. **ARD** (:func:`active_dimensions`): latent dimension j is kept iff the mass-weighted data-space
    variance its loading columns explain, $v_j = \\sum_s \\frac{N_s}{N} \\|E[\\Lambda_{s,:j}]\\|^2 \\,
    E[\\Sigma_{s,jj}]$, exceeds ``ard_threshold`` (default 1) times the mean noise variance
@@ -139,7 +141,7 @@ class Record:
     """One audited step of model selection."""
 
     step: int
-    proposal: str  # "initial", "split", "merge", "death", "prune_dims", "fixed"
+    proposal: str  # "initial", "split", "merge", "split-merge", "death", "prune_dims", "fixed"
     parent: int | None
     child: int | None
     elbo_before: float | None
@@ -556,40 +558,50 @@ def merge_components(resp: Array, keep: int, drop: int) -> Array:
     return resp.at[:, keep].add(resp[:, drop]).at[:, drop].set(0.0)
 
 
+def _refit(backend, fit: Fit, resp, active, latents, death_threshold, sweeps) -> tuple[Fit, int]:
+    """Re-converge a proposal (responsibilities ``resp`` over the ``active`` slots) and apply the
+    death rule; returns the fit and the number of deaths."""
+    lat_mean, lat_cov = latents(fit)
+    cand = backend.fit(
+        resp, lat_mean, lat_cov, jnp.asarray(active), jnp.asarray(backend.active_dims(fit))
+    )
+    sweeps[0] += len(cand.trace) - 1
+    sub: list[Record] = []
+    cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
+    return cand, len(sub)
+
+
 def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history, sweeps, log):
     """Try the ``tries`` highest-scoring pairs of :meth:`merge_scores` in order; keep the first
-    merge that raises F. Returns ``(fit, tried, accepted)``."""
+    proposal that raises F. Returns ``(fit, tried, accepted)``.
+
+    Each pair is first merged alone (S - 1). If that lowers F for the highest-scoring pair, the
+    merge is combined with a split (SMEM's split-and-merge, S unchanged): the merged fit's
+    ``tries`` worst-fitting components (lowest per-point share of F, as for the split draw) are
+    each cut along their first two principal axes into the freed slot, and the candidate with the
+    highest F is kept if it beats the current F (only that one is recorded). Why: a split that F
+    accepts can fold the embedding (two components on one latent region with different local
+    maps) and still be the best S-component state the split moves found, so merging the pair back
+    alone loses F; measured on Roweis' S-curve (seed 2, principal-axis splits) the fold scored
+    12000 against <= 900 for the other pairs, its merge lost 6.9 nats, and the merge plus a split
+    of another component along its second axis gained 6.1 nats (F -4025.8 -> -4019.7; z 3.3x ->
+    1.08x the noise floor), while another candidate beat F by only 0.1 nats with a new fold (x
+    2.7x the floor), hence the best candidate, not the first.
+    """
     scores = np.array(backend.merge_scores(fit), dtype=np.float64)
     active = backend.active(fit)
     mass = np.asarray(jnp.sum(backend.resp(fit), axis=0))
     upper = np.triu(np.outer(active, active), 1) & (scores > 0)
     order = np.argsort(-np.where(upper, scores, -np.inf), axis=None)[: int(upper.sum())]
     tried = 0
-    for flat in order[:tries]:
-        a, b = np.unravel_index(flat, scores.shape)
-        keep, drop = (int(a), int(b)) if mass[a] >= mass[b] else (int(b), int(a))
-        t0 = time.perf_counter()
-        new_active = active.copy()
-        new_active[drop] = False
-        lat_mean, lat_cov = latents(fit)
-        cand = backend.fit(
-            merge_components(backend.resp(fit), keep, drop),
-            lat_mean,
-            lat_cov,
-            jnp.asarray(new_active),
-            jnp.asarray(backend.active_dims(fit)),
-        )
-        sweeps[0] += len(cand.trace) - 1
-        sub: list[Record] = []
-        cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
-        tried += 1
-        accepted = bool(np.isfinite(cand.elbo) and cand.elbo > fit.elbo)
+
+    def record(kind, keep, child, cand, accepted, t0, note):
         log(
             Record(
                 len(history),
-                "merge",
+                kind,
                 keep,
-                drop,
+                child,
                 fit.elbo,
                 cand.elbo,
                 accepted,
@@ -597,11 +609,73 @@ def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history
                 int(np.sum(backend.active_dims(fit))),
                 len(cand.trace) - 1,
                 time.perf_counter() - t0,
-                note=f"score={scores[a, b]:.4g}"
-                + (f"; {len(sub)} death(s) during re-convergence" if sub else ""),
+                note=note,
             )
         )
+
+    for pair, flat in enumerate(order[:tries]):
+        a, b = np.unravel_index(flat, scores.shape)
+        keep, drop = (int(a), int(b)) if mass[a] >= mass[b] else (int(b), int(a))
+        t0 = time.perf_counter()
+        merged_active = active.copy()
+        merged_active[drop] = False
+        merged, deaths = _refit(
+            backend,
+            fit,
+            merge_components(backend.resp(fit), keep, drop),
+            merged_active,
+            latents,
+            death_threshold,
+            sweeps,
+        )
+        tried += 1
+        accepted = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
+        note = f"score={scores[a, b]:.4g}" + (f"; {deaths} death(s)" if deaths else "")
+        record("merge", keep, drop, merged, accepted, t0, note)
         if accepted:
+            return merged, tried, True
+        if pair > 0 or not np.isfinite(merged.elbo):
+            continue  # split-and-merge only for the highest-scoring pair
+        # split-and-merge: re-use the freed slot for a split of a badly fitted component; all
+        # candidates are fitted and the best kept (the first to raise F can be another fold)
+        m_active = backend.active(merged)
+        child = int(np.flatnonzero(~m_active)[0])
+        shares = np.asarray(backend.scores(merged), dtype=np.float64)
+        parents = [int(p) for p in np.argsort(shares) if m_active[p] and np.isfinite(shares[p])]
+        best = None
+        for parent in parents[:tries]:
+            for axis in (0, 1):
+                t0 = time.perf_counter()
+                new_resp, _ = split_component(
+                    jax.random.PRNGKey(0),  # unused for principal axes
+                    backend.resp(merged),
+                    backend.x,
+                    backend.means(merged),
+                    backend.covariances(merged),
+                    parent,
+                    child,
+                    axis,
+                )
+                new_mass = np.asarray(jnp.sum(new_resp, axis=0))
+                if min(new_mass[parent], new_mass[child]) < death_threshold:
+                    continue
+                new_active = m_active.copy()
+                new_active[child] = True
+                cand, deaths = _refit(
+                    backend, merged, new_resp, new_active, latents, death_threshold, sweeps
+                )
+                tried += 1
+                rose = bool(np.isfinite(cand.elbo) and cand.elbo > fit.elbo)
+                if rose and (best is None or cand.elbo > best[0].elbo):
+                    best = (cand, parent, axis, deaths, t0)
+        if best is not None:
+            cand, parent, axis, deaths, t0 = best
+            note = (
+                f"merged {keep}+{drop} (score={scores[a, b]:.4g}), split {parent} along axis "
+                f"{axis}, the best of {2 * min(tries, len(parents))}"
+                + (f"; {deaths} death(s)" if deaths else "")
+            )
+            record("split-merge", parent, child, cand, True, t0, note)
             return cand, tried, True
     return fit, tried, False
 
@@ -652,10 +726,9 @@ def select_structure(
         arc per component at S = 8) cutting across the long flat axis never raises F, so the
         search stops before the curvature is covered. Measured on that seed (0) with
         ``split_axes=2`` and no merges: S 8 -> 12 and F -4140 -> -4075, but the Eq. 6-7
-        reconstruction got worse (x 1.3x -> 2.6x the noise floor, a fold); with
-        ``merge_tries=3``, which undoes such folds, F and the reconstruction both improved on
-        seeds 0 and 4, but on seed 2 a late split made a fold that F prefers (+6.6 nats) and
-        no merge undoes (z 3.3x the floor), so it stays off (:func:`fit_vbgcmfa`).
+        reconstruction got worse (x 1.3x -> 2.6x the noise floor, a fold). With ``merge_tries``,
+        whose merges and split-and-merges undo such folds, both improved (:func:`fit_vbgcmfa`
+        uses 2).
       search_after_pruning: when the final ARD pruning masks a dimension, resume the split search
         at the pruned structure (and prune again when it stops). Why: a dimension the rule reads
         as dead still costs its share of the bound in every component, so splits judged at
@@ -665,9 +738,9 @@ def select_structure(
         was tried and rejected: at small S the poorly fitted noise inflates the rule's threshold
         and it pruned Roweis' S-curve to d = 1 at S = 4, a trap the splits cannot leave.
       merge_tries: when the split search stops, try merging the ``merge_tries`` best-scoring
-        pairs of the backend's ``merge_scores`` (one at a time, from ``latent_source``); a merge
-        is accepted iff F rose, and then the split search resumes (the freed slot may be split
-        elsewhere). 0 (Beal's VBMFA) has no merges. Why (SMEM: Ueda et al. 2000; Ueda and
+        pairs of the backend's ``merge_scores`` (one at a time, from ``latent_source``; for the
+        top pair also merge plus split, see :func:`_merge_pass`); a proposal is accepted iff F
+        rose, and then the split search resumes. 0 (Beal's VBMFA) has no merges. Why (SMEM: Ueda et al. 2000; Ueda and
         Ghahramani 2002 for variational MFA): splits alone are greedy; one that F accepts early
         (Roweis' S-curve, data seed 2: a component at the curved end cut along the height) can
         leave two components on one latent region with different local maps, a fold the split
@@ -945,7 +1018,7 @@ def fit_vbgcmfa(
     latent_source: str = "current",
     noise: str = "diagonal",
     tries_per_parent: int = 1,
-    split_axes: int = 0,
+    split_axes: int = 2,
     merge_tries: int = 3,
     restarts: int = 1,
     progress=None,
@@ -957,15 +1030,20 @@ def fit_vbgcmfa(
     otherwise S starts at 1 in a capacity of ``max_components`` and d is read by ARD from
     ``max_latent_dim`` (:func:`select_structure`).
 
-    ``merge_tries`` (default 3): merge proposals when the split search stops
-    (:func:`select_structure`); 0 gives Beal's births and deaths alone. Measured: on the Roweis
-    S-curve (data seed 2) a merge raised F from -4067 to -4042 and took the reconstruction of x from
-    2.0x to 1.2x the noise floor; on the five Table 6 mocap actions (1000 frames, S <= 12, d <= 5)
-    no merge raised F, so those fits are unchanged. ``split_axes`` stays 0 (Beal's random
-    directions) although ``split_axes=2`` raised F on all five mocap actions (by 722 to 3753
-    nats) and on Roweis seeds 0 and 4: on Roweis seed 2 it accepted a split that folds the
-    embedding (F +6.6 nats, z at 3.3x the noise floor) which no merge undoes, and its effect on
-    tracking is not measured.
+    The search differs from Beal's births and deaths in two defaults, both chosen by F and the
+    S-curve reconstruction (``merge_tries=0, split_axes=0`` give Beal's search):
+
+    - ``merge_tries=3``: merge and split-and-merge proposals when the split search stops
+      (:func:`select_structure`). Measured on the Roweis S-curve, data seed 2: with Beal's random
+      split directions a merge raised F from -4067 to -4042 and took the reconstruction of x from
+      2.0x to 1.2x the noise floor.
+    - ``split_axes=2``: a parent's first tries cut along its principal axes. Measured: F rose on
+      all five Table 6 mocap actions (1000 frames, S <= 12, d <= 5; by 722 to 3753 nats) and on
+      all ten S-curve runs (Roweis seeds 0 / 2 / 4: -4082 / -4042 / -4137 -> -4065 / -4016 /
+      -4011); it fell on one fit, the 3000 x 36 walk poses of ``bench/fit_time.py --short``
+      (298918 at S = 11 -> 295617 at S = 9). Without
+      the split-and-merge step it folded Roweis seed 2 (a late split F preferred by 6.6 nats, z at
+      3.3x the floor), which that step undoes (z 1.08x).
 
     ``restarts`` > 1 repeats the whole procedure with seeds ``seed, seed + 1, ...`` (the
     initialisation's k-means / embedding seeds and the split draws) and keeps the fit with the

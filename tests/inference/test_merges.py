@@ -2,11 +2,19 @@
 the two merge criteria, and the acceptance rule (a merge is kept iff F rose). The audit of merges
 inside a whole selection run is in test_selection.py (the recovery fit has them on by default)."""
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.inference.selection import GCMFABackend, VBMFABackend, _merge_pass, merge_components
+from gcmfa.inference.selection import (
+    Fit,
+    GCMFABackend,
+    VBMFABackend,
+    _merge_pass,
+    merge_components,
+)
 from gcmfa.models.types import GCMFAConfig
 
 jax.config.update("jax_enable_x64", True)
@@ -92,3 +100,90 @@ def test_merge_pass_rejoins_a_plane_cut_in_two():
         backend, merged, 2, lambda f: backend.latent(f), 1.0, history, sweeps, history.append
     )
     assert again is merged and tried == 0 and not accepted
+
+
+class _CountingBackend:
+    """A stand-in backend whose F counts structure, to test the merge pass's control flow.
+
+    Data: three tight clusters on a line (x = 0, 10, 20). F = -100 per component spanning two
+    clusters - 10 per cluster shared by two components + 15 per component + 0.5 per component
+    entirely right of x = 20, so from the start (slot 0 spans clusters 0 and 1, slots 1 and 2
+    share cluster 2) merging 1 and 2 alone loses F; the first split-merge candidate (re-splitting
+    the merged slot 1 along x) beats F by 0.5, and the best one (merge, then split slot 0 along
+    its long axis) reaches one cluster per component.
+    """
+
+    def __init__(self):
+        rng = np.random.default_rng(0)
+        centres = np.repeat([0.0, 10.0, 20.0], 20)
+        self.cluster = np.repeat([0, 1, 2], 20)
+        self.x = jnp.asarray(
+            np.c_[centres + 0.3 * rng.standard_normal(60), rng.standard_normal(60)]
+        )
+        self.config = GCMFAConfig(4, 2, 2)
+        self.returned = []
+
+    def f(self, resp, active):
+        labels = np.asarray(resp).argmax(1)
+        comps = [k for k in np.flatnonzero(active) if (labels == k).any()]
+        span = sum(len(set(self.cluster[labels == k])) > 1 for k in comps)
+        shared = sum(len(set(labels[self.cluster == c])) > 1 for c in range(3))
+        right = sum(bool(np.all(np.asarray(self.x)[labels == k, 0] > 20.0)) for k in comps)
+        return -100.0 * span - 10.0 * shared + 15.0 * len(comps) + 0.5 * right
+
+    def fit(self, resp, lat_mean=None, lat_cov=None, active=None, active_dims=None):
+        active = np.asarray(active, bool)
+        resp = np.asarray(resp) * active
+        value = self.f(resp, active)
+        self.returned.append(value)
+        return Fit(SimpleNamespace(resp=jnp.asarray(resp), active=active), np.array([value]))
+
+    def resp(self, fit):
+        return fit.state.resp
+
+    def active(self, fit):
+        return fit.state.active.copy()
+
+    def active_dims(self, fit):
+        return np.ones(2, bool)
+
+    def means(self, fit):
+        r = np.asarray(fit.state.resp)
+        return jnp.asarray((r.T @ np.asarray(self.x)) / np.maximum(r.sum(0), 1e-9)[:, None])
+
+    def covariances(self, fit):
+        r, x, mu = np.asarray(fit.state.resp), np.asarray(self.x), np.asarray(self.means(fit))
+        d = x[:, None] - mu[None]
+        cov = np.einsum("nk,nki,nkj->kij", r, d, d) / np.maximum(r.sum(0), 1e-9)[:, None, None]
+        return jnp.asarray(cov + 1e-6 * np.eye(2))
+
+    def scores(self, fit):
+        return np.array([0.0, -1.0, 0.0, 0.0])  # slot 1 is tried first
+
+    def merge_scores(self, fit):
+        m = np.zeros((4, 4))
+        m[1, 2] = m[2, 1] = 5.0  # the two components sharing cluster 2
+        m[0, 1] = m[1, 0] = 1.0
+        return m
+
+
+def test_split_and_merge_keeps_the_best_candidate():
+    be = _CountingBackend()
+    labels = np.where(be.cluster < 2, 0, np.where(np.asarray(be.x)[:, 1] > 0, 1, 2))
+    fit = be.fit(_hard(labels, 4), active=np.array([True, True, True, False]))
+    assert fit.elbo == -100 - 10 + 45
+    history = []
+    new, tried, accepted = _merge_pass(
+        be, fit, 3, lambda f: (None, None), 1.0, history, [0], history.append
+    )
+    assert accepted
+    kinds = [r.proposal for r in history]
+    assert kinds == ["merge", "split-merge"]  # the lone merge lost F, then one split-merge kept
+    assert not history[0].accepted and history[0].elbo_after < fit.elbo
+    # every split-merge candidate was fitted, and the one kept has the highest F of them
+    candidates = be.returned[2:]
+    assert tried == 1 + len(candidates) and len(candidates) >= 2
+    assert new.elbo == max(candidates) == 45.0 and history[1].elbo_after == new.elbo
+    labels = np.asarray(be.resp(new)).argmax(1)
+    assert all(len(set(labels[be.cluster == c])) == 1 for c in range(3))
+    assert len(set(labels)) == 3

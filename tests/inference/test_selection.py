@@ -119,14 +119,17 @@ def test_history_audit(recovery):
     accepted = [r for r in history if r.accepted and r.proposal == "split"]
     assert len(accepted) == out.summary["splits_accepted"] >= 2
     # merges (on by default, merge_tries=3): counted, and accepted iff F rose
-    merges = [r for r in history if r.proposal == "merge"]
-    assert len(merges) == out.summary["merges_tried"] >= 1
+    merges = [r for r in history if r.proposal in ("merge", "split-merge")]
+    # every lone merge is recorded; of the split-and-merge candidates only the one kept
+    assert out.summary["merges_tried"] >= len(merges) >= 1
     assert sum(r.accepted for r in merges) == out.summary["merges_accepted"]
     for r in merges:
         assert r.accepted == bool(np.isfinite(r.elbo_after) and r.elbo_after > r.elbo_before)
     # the bound of the kept model only ever rises along accepted splits and merges
     path = [history[0].elbo_after] + [
-        r.elbo_after for r in history if r.accepted and r.proposal in ("split", "merge")
+        r.elbo_after
+        for r in history
+        if r.accepted and r.proposal in ("split", "merge", "split-merge")
     ]
     assert np.all(np.diff(path) > 0)
     # the saved history is JSON-able and matches
