@@ -558,17 +558,19 @@ def merge_components(resp: Array, keep: int, drop: int) -> Array:
     return resp.at[:, keep].add(resp[:, drop]).at[:, drop].set(0.0)
 
 
-def _refit(backend, fit: Fit, resp, active, latents, death_threshold, sweeps) -> tuple[Fit, int]:
-    """Re-converge a proposal (responsibilities ``resp`` over the ``active`` slots) and apply the
-    death rule; returns the fit and the number of deaths."""
+def _refit(backend, fit: Fit, resp, active, latents, death_threshold, sweeps):
+    """Re-converge a proposal (responsibilities ``resp`` over the ``active`` slots, latent start
+    from ``latents(fit)``) and apply the death rule; returns ``(fit, deaths, sweeps of the first
+    re-convergence)``."""
     lat_mean, lat_cov = latents(fit)
     cand = backend.fit(
         resp, lat_mean, lat_cov, jnp.asarray(active), jnp.asarray(backend.active_dims(fit))
     )
-    sweeps[0] += len(cand.trace) - 1
+    n_it = len(cand.trace) - 1
+    sweeps[0] += n_it
     sub: list[Record] = []
     cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
-    return cand, len(sub)
+    return cand, len(sub), n_it
 
 
 def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history, sweeps, log):
@@ -619,7 +621,7 @@ def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history
         t0 = time.perf_counter()
         merged_active = active.copy()
         merged_active[drop] = False
-        merged, deaths = _refit(
+        merged, deaths, _ = _refit(
             backend,
             fit,
             merge_components(backend.resp(fit), keep, drop),
@@ -661,7 +663,7 @@ def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history
                     continue
                 new_active = m_active.copy()
                 new_active[child] = True
-                cand, deaths = _refit(
+                cand, deaths, _ = _refit(
                     backend, merged, new_resp, new_active, latents, death_threshold, sweeps
                 )
                 tried += 1
@@ -740,12 +742,13 @@ def select_structure(
       merge_tries: when the split search stops, try merging the ``merge_tries`` best-scoring
         pairs of the backend's ``merge_scores`` (one at a time, from ``latent_source``; for the
         top pair also merge plus split, see :func:`_merge_pass`); a proposal is accepted iff F
-        rose, and then the split search resumes. 0 (Beal's VBMFA) has no merges. Why (SMEM: Ueda et al. 2000; Ueda and
-        Ghahramani 2002 for variational MFA): splits alone are greedy; one that F accepts early
-        (Roweis' S-curve, data seed 2: a component at the curved end cut along the height) can
-        leave two components on one latent region with different local maps, a fold the split
-        moves cannot undo. Merging that pair raised F by 29 nats there (-4067 -> -4038) and the
-        Eq. 6-7 reconstruction fell from x 2.0x to 1.25x the noise floor.
+        rose, and then the split search resumes. 0 (Beal's VBMFA) has no merges. Why (SMEM:
+        Ueda et al. 2000; Ueda and Ghahramani 2002 for variational MFA): splits alone are
+        greedy; one that F accepts early (Roweis' S-curve, data seed 2: a component at the
+        curved end cut along the height) can leave two components on one latent region with
+        different local maps, a fold the split moves cannot undo. Merging that pair raised F
+        by 25 nats there (-4067 -> -4042) and the Eq. 6-7 reconstruction fell from x 2.0x to
+        1.2x the noise floor.
       progress: optional callable ``progress(record)`` called after every step.
 
     Returns:
@@ -835,21 +838,12 @@ def select_structure(
                 if min(new_mass[parent], new_mass[child]) < death_threshold:
                     accepted, after, n_it, note = False, float("nan"), 0, "degenerate split"
                 else:
-                    lat_mean, lat_cov = latents(fit)
-                    cand = backend.fit(
-                        new_resp,
-                        lat_mean,
-                        lat_cov,
-                        jnp.asarray(new_active),
-                        jnp.asarray(backend.active_dims(fit)),
+                    cand, deaths, n_it = _refit(
+                        backend, fit, new_resp, new_active, latents, death_threshold, sweeps
                     )
-                    sweeps[0] += len(cand.trace) - 1
-                    n_it = len(cand.trace) - 1
-                    sub: list[Record] = []
-                    cand = _remove_dead(backend, cand, death_threshold, sub, sweeps)
                     after = cand.elbo
                     accepted = bool(np.isfinite(after) and after > before)
-                    note = f"{len(sub)} death(s) during re-convergence" if sub else ""
+                    note = f"{deaths} death(s) during re-convergence" if deaths else ""
                 log(
                     Record(
                         len(history),
