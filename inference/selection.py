@@ -553,9 +553,31 @@ def _ard_prune(backend, fit: Fit, threshold, death_threshold, history, sweeps, l
 
 
 def merge_components(resp: Array, keep: int, drop: int) -> Array:
-    """A merge proposal (SMEM, Ueda et al. 2000): slot ``drop``'s responsibilities join ``keep``'s."""
+    """A merge proposal (SMEM, Ueda et al. 2000): slot ``drop``'s responsibilities join
+    ``keep``'s."""
     resp = jnp.asarray(resp)
     return resp.at[:, keep].add(resp[:, drop]).at[:, drop].set(0.0)
+
+
+def _split_proposal(backend, fit: Fit, key, parent: int, child: int, axis: int, min_mass: float):
+    """Beal's birth of slot ``child`` from ``parent`` (:func:`split_component` on ``fit``):
+    ``(resp, active)``, or ``None`` when either side would hold fewer than ``min_mass`` points."""
+    new_resp, _ = split_component(
+        key,
+        backend.resp(fit),
+        backend.x,
+        backend.means(fit),
+        backend.covariances(fit),
+        parent,
+        child,
+        axis,
+    )
+    new_mass = np.asarray(jnp.sum(new_resp, axis=0))
+    if min(new_mass[parent], new_mass[child]) < min_mass:
+        return None
+    active = backend.active(fit).copy()
+    active[child] = True
+    return new_resp, active
 
 
 def _refit(backend, fit: Fit, resp, active, latents, death_threshold, sweeps):
@@ -644,38 +666,29 @@ def _merge_pass(backend, fit: Fit, tries: int, latents, death_threshold, history
         child = int(np.flatnonzero(~m_active)[0])
         shares = np.asarray(backend.scores(merged), dtype=np.float64)
         parents = [int(p) for p in np.argsort(shares) if m_active[p] and np.isfinite(shares[p])]
-        best = None
+        best, fitted = None, 0
         for parent in parents[:tries]:
             for axis in (0, 1):
                 t0 = time.perf_counter()
-                new_resp, _ = split_component(
-                    jax.random.PRNGKey(0),  # unused for principal axes
-                    backend.resp(merged),
-                    backend.x,
-                    backend.means(merged),
-                    backend.covariances(merged),
-                    parent,
-                    child,
-                    axis,
+                key = jax.random.PRNGKey(0)  # unused for principal axes
+                proposal = _split_proposal(
+                    backend, merged, key, parent, child, axis, death_threshold
                 )
-                new_mass = np.asarray(jnp.sum(new_resp, axis=0))
-                if min(new_mass[parent], new_mass[child]) < death_threshold:
+                if proposal is None:
                     continue
-                new_active = m_active.copy()
-                new_active[child] = True
                 cand, deaths, _ = _refit(
-                    backend, merged, new_resp, new_active, latents, death_threshold, sweeps
+                    backend, merged, *proposal, latents, death_threshold, sweeps
                 )
-                tried += 1
+                fitted += 1
                 rose = bool(np.isfinite(cand.elbo) and cand.elbo > fit.elbo)
                 if rose and (best is None or cand.elbo > best[0].elbo):
                     best = (cand, parent, axis, deaths, t0)
+        tried += fitted
         if best is not None:
             cand, parent, axis, deaths, t0 = best
             note = (
                 f"merged {keep}+{drop} (score={scores[a, b]:.4g}), split {parent} along axis "
-                f"{axis}, the best of {2 * min(tries, len(parents))}"
-                + (f"; {deaths} death(s)" if deaths else "")
+                f"{axis}, the best of {fitted}" + (f"; {deaths} death(s)" if deaths else "")
             )
             record("split-merge", parent, child, cand, True, t0, note)
             return cand, tried, True
@@ -820,26 +833,17 @@ def select_structure(
                 child = int(np.flatnonzero(~active)[0])
                 t0 = time.perf_counter()
                 tries = rejections.get(parent, 0)
-                new_resp, _ = split_component(
-                    k_dir,
-                    resp,
-                    backend.x,
-                    backend.means(fit),
-                    backend.covariances(fit),
-                    parent,
-                    child,
-                    tries if tries < split_axes else -1,
+                axis = tries if tries < split_axes else -1
+                proposal = _split_proposal(
+                    backend, fit, k_dir, parent, child, axis, death_threshold
                 )
                 splits_tried += 1
-                new_mass = np.asarray(jnp.sum(new_resp, axis=0))
-                new_active = active.copy()
-                new_active[child] = True
                 before = fit.elbo
-                if min(new_mass[parent], new_mass[child]) < death_threshold:
+                if proposal is None:
                     accepted, after, n_it, note = False, float("nan"), 0, "degenerate split"
                 else:
                     cand, deaths, n_it = _refit(
-                        backend, fit, new_resp, new_active, latents, death_threshold, sweeps
+                        backend, fit, *proposal, latents, death_threshold, sweeps
                     )
                     after = cand.elbo
                     accepted = bool(np.isfinite(after) and after > before)
@@ -868,7 +872,7 @@ def select_structure(
                         tried.clear()
                         rejections.clear()
                         failures = 0
-                    else:  # F rose but a death undid the split: no net growth, keep counting the pass
+                    else:  # F rose but a death undid the split: no net growth, keep counting
                         tried.add(parent)
                         failures += 1
                 else:
@@ -1035,9 +1039,9 @@ def fit_vbgcmfa(
       all five Table 6 mocap actions (1000 frames, S <= 12, d <= 5; by 722 to 3753 nats) and on
       all ten S-curve runs (Roweis seeds 0 / 2 / 4: -4082 / -4042 / -4137 -> -4065 / -4016 /
       -4011); it fell on one fit, the 3000 x 36 walk poses of ``bench/fit_time.py --short``
-      (298918 at S = 11 -> 295617 at S = 9). Without
-      the split-and-merge step it folded Roweis seed 2 (a late split F preferred by 6.6 nats, z at
-      3.3x the floor), which that step undoes (z 1.08x).
+      (298918 at S = 11 -> 295617 at S = 9). Without the split-and-merge step it folded Roweis
+      seed 2 (a late split F preferred by 6.6 nats, z at 3.3x the floor), which that step undoes
+      (z 1.08x).
 
     ``restarts`` > 1 repeats the whole procedure with seeds ``seed, seed + 1, ...`` (the
     initialisation's k-means / embedding seeds and the split draws) and keeps the fit with the
