@@ -108,6 +108,23 @@ def test_npz_pose_layout_is_carried(data_file, capsys):
     assert fitted.params.latent_variances.shape == (2, 1, 1)
 
 
+@pytest.mark.parametrize("merge_tries", [None, 0])
+def test_merge_tries_reaches_the_search(data_file, capsys, merge_tries):
+    # With S capped at 2 the split search stops at S = 2, so the merge pass has one pair to try:
+    # the default (3) tries it, --merge-tries 0 (Beal's search) must not.
+    d, path, _ = data_file
+    argv = ["fit", str(path), "--out", str(d / f"m{merge_tries}.npz"), "--max-components", "2"]
+    argv += ["--max-latent-dim", "2", "--init", "pca", "--max-iter", "30", "--dtype", "float64"]
+    argv += ["--json"] + ([] if merge_tries is None else ["--merge-tries", str(merge_tries)])
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["num_components"] == 2
+    if merge_tries == 0:
+        assert summary["merges_tried"] == 0
+    else:
+        assert summary["merges_tried"] >= 1
+
+
 def _bad(capsys, argv, out):
     rc = main(argv)
     err = capsys.readouterr().err.strip().splitlines()
