@@ -405,6 +405,10 @@ def update_noise(
     cross = jnp.einsum("s,sij,sij->i", act, mom.w, g)
     quad = jnp.einsum("s,sijk,sjk->i", act, mom.w_outer, h)
     resid = st.data_sq - 2.0 * cross + quad
+    # R_i >= 0, but the three sums cancel: below eps * sum_n x_ni^2 it is rounding error. In
+    # float32 with exactly collinear columns (the Daz rig copies spine2's rotation onto chest's
+    # and neck2's onto head's) it came out negative, so b < 0 and F NaN (walk, 2000 frames).
+    resid = jnp.maximum(resid, jnp.finfo(data.dtype).eps * st.data_sq)
     num = jnp.sum(st.count)
     if isinstance(posterior.noise_precision, QPoint):
         tiny = jnp.finfo(data.dtype).tiny
