@@ -36,8 +36,9 @@ an ``active`` mask, so shapes never change). One frame, all in one jitted call:
 
 **Cluster pieces.** Besides the predicted modes, the prior of every frame has one piece per
 latent cluster, ``N(kappa_s, Sigma_s)`` at the heaviest mode's predicted root, with total mass
-``cluster_weight`` (split by the mixing weights pi_s); ``cluster_hypotheses`` samples each, the
-best one refined, and its candidate starts with zero latent velocity. They are how a lost mode
+``cluster_weight`` (split by the mixing weights pi_s); ``cluster_hypotheses`` samples each; of the
+``cluster_refine`` pieces of highest posterior weight the best sample is refined, and its candidate
+starts with zero latent velocity (the other pieces are pruned). They are how a lost mode
 is re-seeded from the clusters (see :class:`MHTConfig`).
 
 **Posterior update (Eq. 12)**: ``p(X_t|Z_t) ∝ p(z_t|X_t) p(X_t|Z_{t-1})``; for the piecewise
@@ -139,6 +140,12 @@ class MHTConfig:
         throw_catch 152.9 / 78.9, gesture 158.8 / 151.8, box 51.9 / 38.5 mm.
       cluster_hypotheses: samples per cluster piece (the best one is refined). 16: 40 gave the
         same errors for a third more time per frame.
+      cluster_refine: refine only the cluster pieces of the ``cluster_refine`` highest posterior
+        weights ``w_k E_k`` (Eq. 12; the others are pruned before the local optimisation), so a
+        frame's cost does not grow with S (``None``: all S). Measured on the validation clips of
+        :mod:`gcmfa.experiments.table6_validation` with S = 10-20, d = 8 models, 100 frames, two
+        seeds, all / 6: jog 33.0 / 33.0, throw_catch 48.6 / 50.0, gesture 97.4 / 94.3, box
+        35.3 / 35.1, walk 30.4 / 31.3 mm, at 0.12-0.17 / 0.10-0.13 s per frame.
       dtype: float dtype.
     """
 
@@ -162,6 +169,7 @@ class MHTConfig:
     latent_damping: float | None = None
     cluster_weight: float = 0.3
     cluster_hypotheses: int = 16
+    cluster_refine: int | None = 6
     dtype: str = "float32"
 
 
@@ -306,7 +314,17 @@ class MultipleHypothesisTracker:
 
     # -- the update shared by frame 0 and every later frame -----------------------------------
     def _candidates(
-        self, key, pred, spread, log_w, parents, obs, num_h, num_seeds, uniform_heading
+        self,
+        key,
+        pred,
+        spread,
+        log_w,
+        parents,
+        obs,
+        num_h,
+        num_seeds,
+        uniform_heading,
+        num_keep=None,
     ):
         """Sample, score and refine one group of prior pieces (Algorithm 2 (1)-(3), Eq. 12).
 
@@ -317,6 +335,9 @@ class MultipleHypothesisTracker:
           parents: (K', d + 4) each piece's state at t - 1 (for the velocities of new modes).
           num_h: hypotheses per piece; num_seeds: refined seeds per piece (static).
           uniform_heading: draw headings uniformly in [-pi, pi) (frame-0 search; static).
+          num_keep: refine only the ``num_keep`` pieces of highest posterior weight
+            ``w_k E_k`` (Eq. 12; static; ``None``: all); the others are pruned before the
+            local optimisation.
 
         Returns:
           ``(z, scale, log_w, parent, cov)`` of the K' * num_seeds candidates, and
@@ -336,6 +357,12 @@ class MultipleHypothesisTracker:
         ll = self._score(hyp.reshape(kp * num_h, dz), obs).reshape(kp, num_h)
         # (3) local statistics and the Monte Carlo evidence of each piece.
         log_ev = logsumexp(ll, axis=1) - jnp.log(num_h)
+        if num_keep is not None and num_keep < kp:
+            _, keep = jax.lax.top_k(
+                jnp.where(jnp.isfinite(log_w), log_w + log_ev, -jnp.inf), num_keep
+            )
+            pred, spread, log_w, parents = pred[keep], spread[keep], log_w[keep], parents[keep]
+            hyp, ll, log_ev, kp = hyp[keep], ll[keep], log_ev[keep], num_keep
         w_h = jax.nn.softmax(ll, axis=1)
         g_h = hyp[..., :d]
         g_mean = jnp.einsum("kh,khd->kd", w_h, g_h)
@@ -387,7 +414,13 @@ class MultipleHypothesisTracker:
         )
         if clusters is not None:
             c_cands, _ = self._candidates(
-                k2, *clusters, obs, cfg.cluster_hypotheses, 1, uniform_heading
+                k2,
+                *clusters,
+                obs,
+                cfg.cluster_hypotheses,
+                1,
+                uniform_heading,
+                cfg.cluster_refine,
             )
             d = self.latent_dim
             z_c, parent_c = c_cands[0], c_cands[3]

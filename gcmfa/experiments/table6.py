@@ -6,7 +6,8 @@ named in the tables):
 
 1. fit the VBGCMFA on the action's training split with model selection
    (:func:`gcmfa.inference.selection.fit_vbgcmfa`; a subsample of the training frames, PCA
-   initialisation) and learn the tracking prior (root dynamics, per-frame pose change, training
+   initialisation; the capacity of each action, ``CAPACITY``, chosen on validation clips by
+   :mod:`gcmfa.experiments.table6_validation`) and learn the tracking prior (root dynamics, per-frame pose change, training
    poses) from the same training clips; both are written to ``models/<action>.npz`` and
    ``models/<action>.tracking.npz``;
 2. render the first frames of one held-out test clip as 3-camera silhouettes with realistic
@@ -41,6 +42,21 @@ METHODS = ("mht", "apf", "gplvm")
 LABELS = {"mht": "MHT (ours)", "apf": "APF", "gplvm": "GPLVM-PF"}
 
 
+# Model capacity per action: (max components, max latent dimension, training frames), chosen
+# on validation clips, not the Table 6 clips (:mod:`gcmfa.experiments.table6_validation`,
+# ``python bench/table6_validation.py``, 100 frames, two tracker seeds): the capacity with the
+# lowest MHT error there. The paper's Table 5 has S up to 19 and d up to 7 from 1500-3000 frames.
+# Validation MHT error, small / wide / large (mm): walk 27.7 / 31.3 / 31.7, jog 48.0 / 23.7 /
+# 33.0, throw_catch 71.6 / 57.5 / 50.0, gesture 110.0 / 86.5 / 94.3, box 38.6 / 40.3 / 35.1.
+CAPACITIES = {
+    "small": dict(max_components=12, max_latent_dim=5, train_frames=1000),
+    "wide": dict(max_components=20, max_latent_dim=5, train_frames=2000),
+    "large": dict(max_components=20, max_latent_dim=8, train_frames=2000),
+}
+CAPACITY = {"walk": "small", "jog": "wide", "throw_catch": "large", "gesture": "wide",
+            "box": "large"}  # fmt: skip
+
+
 def _settings(quick: bool) -> dict:
     if quick:
         return dict(
@@ -52,23 +68,16 @@ def _settings(quick: bool) -> dict:
             max_latent_dim=5,
             max_iter=150,
         )
-    # Capacities: S <= 12, d <= 5 on 1000 frames. Larger ones cover the test poses better (jog,
-    # best latent point for the true markers of CMU 09_11: 20 mm at S = 12, d = 5; 16 mm at
-    # S = 16, d = 8 on 1500 frames) but the MHT searches a larger latent space with the same
-    # budget and did worse (walk 07_11, 40 frames: 55 mm at S <= 16, d <= 6 against 31 mm).
     # 200 frames: the paper's Table 6 is "computed over 200 tracked frames"; shorter clips are
     # tracked whole (walk 07_11 has 156, jog 09_11 81, gesture mm_013 31). Drift and lost modes
     # show only on long clips (throw_catch mm_011, MHT: 51 mm over the first 40 frames, 184 mm
-    # over the last 40 of 200).
-    return dict(
-        actions=None,
-        frames=200,
-        particles=500,
-        train_frames=1000,
-        max_components=12,
-        max_latent_dim=5,
-        max_iter=200,
-    )
+    # over the last 40 of 200). The capacity keys are set per action (CAPACITY).
+    return dict(actions=None, frames=200, particles=500, max_iter=200)
+
+
+def action_settings(action: str, settings: dict) -> dict:
+    """The settings of one action: ``settings`` with its capacity (``CAPACITY``) where unset."""
+    return {**CAPACITIES[CAPACITY.get(action, "small")], **settings}
 
 
 def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
@@ -113,6 +122,8 @@ def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
     table5 = {
         "num_components": int(params.num_components),
         "latent_dim": int(params.latent_dim),
+        "max_components": int(settings["max_components"]),
+        "max_latent_dim": int(settings["max_latent_dim"]),
         "train_frames": int(len(take)),
         "train_clips": len(keep),
         "fit_seconds": fit_seconds,
@@ -154,19 +165,25 @@ def choose_test_clip(action: str):
 
 
 def _render_test(
-    action: str, clip, out: Path, frames: int, seed: int, body_variation: float = 0.0
+    action: str,
+    clip,
+    out: Path,
+    frames: int,
+    seed: int,
+    body_variation: float = 0.0,
+    start: int = 0,
 ) -> Path:
     from gcmfa.tracking.datasets import load_clip
     from gcmfa.tracking.render import render_sequence
 
     m = load_clip(clip.clip_id)
-    t = min(frames, m.pose.shape[0])
+    take = slice(start, min(start + frames, m.pose.shape[0]))
     seq = out / "sequences" / action
     render_sequence(
         seq,
-        m.pose[:t],
-        m.heading[:t],
-        m.pelvis[:t],
+        m.pose[take],
+        m.heading[take],
+        m.pelvis[take],
         m.skeleton,
         noise="realistic",
         seed=seed,
@@ -255,6 +272,9 @@ def run_table6(
             "trials": int(trials),
             "mht": mht,
             "body_variation": float(body_variation),
+            "capacity": {
+                a: {k: action_settings(a, st)[k] for k in CAPACITIES["small"]} for a in acts
+            },
         },
         "actions": {},
     }
@@ -262,7 +282,9 @@ def run_table6(
         tic = time.perf_counter()
         clip, protocol, held_out = choose_test_clip(action)
         clip_id = clip.clip_id
-        params, prior, model_path, t5 = _fit_action(action, out, st, seed, held_out)
+        params, prior, model_path, t5 = _fit_action(
+            action, out, action_settings(action, st), seed, held_out
+        )
         seq = _render_test(action, clip, out, st["frames"], seed, body_variation)
         gt = read_groundtruth(seq)
         obs = load_observations(open_sequence(seq), seed=seed)
@@ -439,13 +461,14 @@ def format_tables(result: dict) -> str:
         "",
         "Table 5 analogue: components S and latent dimension d chosen per action",
         "",
-        "| action | S | d | training frames | fit seconds | stand-in note |",
-        "|---|---|---|---|---|---|",
+        "| action | S | d | caps (S / d) | training frames | fit seconds | stand-in note |",
+        "|---|---|---|---|---|---|---|",
     ]
     for a, e in result["actions"].items():
         t5 = e["table5"]
+        caps = f"{t5.get('max_components', '?')} / {t5.get('max_latent_dim', '?')}"
         lines.append(
-            f"| {a} | {t5['num_components']} | {t5['latent_dim']} | "
+            f"| {a} | {t5['num_components']} | {t5['latent_dim']} | {caps} | "
             f"{t5['train_frames']} | {t5['fit_seconds']:.1f} | {e['note']} |"
         )
     return "\n".join(lines)

@@ -160,6 +160,33 @@ def test_cluster_pieces_recover_a_lost_mode():
     assert errs[0.0][1:7].min() > 0.3, errs[0.0]  # still lost six frames later without them
 
 
+def test_cluster_refine_keeps_the_heaviest_pieces(toy):
+    # MHTConfig.cluster_refine: only the pieces of highest posterior weight w_k E_k (Eq. 12) are
+    # refined. Piece 2 sits on the true state, pieces 0 and 3 far from it (tiny evidence), piece
+    # 1 is inactive; piece 3's prior weight is the largest, so the choice must use the evidence.
+    mht, params, obs, _, (pose, heading, pelvis) = toy
+    true = np.concatenate([[1.5, 0.0], pelvis[0], [heading[0]]])
+    far = true + np.array([-3.0, 1.0, 200.0, 0.0, 0.0, 0.5])
+    pred = jnp.asarray(np.stack([far, far, true, far]))
+    spread = jnp.asarray(np.tile([0.05, 0.05, 2.0, 2.0, 2.0, 0.01], (4, 1)))
+    log_w = jnp.asarray([-3.0, -np.inf, -2.0, -1.0])
+    parents = pred.at[:, 2].set(jnp.arange(4.0))  # tags: which piece a candidate came from
+    key = jax.random.PRNGKey(0)
+    args = (key, pred, spread, log_w, parents, obs[0], 8, 1, False)
+    (z, _, _, parent, _), _ = mht._candidates(*args, num_keep=1)
+    assert z.shape[0] == 1 and float(parent[0, 2]) == 2.0
+    # num_keep = all pieces changes nothing; with one seed per piece a candidate's weight is
+    # its piece's w_k E_k, so the two kept are the two heaviest of the full set, weights kept
+    (_, _, w_all, p_all, _), _ = mht._candidates(*args, num_keep=None)
+    (_, _, w4, p4, _), _ = mht._candidates(*args, num_keep=4)
+    np.testing.assert_allclose(np.asarray(w4), np.asarray(w_all))
+    np.testing.assert_array_equal(np.asarray(p4), np.asarray(p_all))
+    (_, _, w2, parent2, _), _ = mht._candidates(*args, num_keep=2)
+    tags = np.asarray(parent2[:, 2]).astype(int)
+    assert sorted(tags.tolist()) == sorted(np.argsort(-np.asarray(w_all))[:2].tolist())
+    np.testing.assert_allclose(np.asarray(w2), np.asarray(w_all)[tags], rtol=1e-5)
+
+
 def test_cluster_weight_is_validated(toy):
     _, params, _, _, _ = toy
     prior = toy_problem(5)[1]
