@@ -23,7 +23,6 @@ of these fits only), box CMU 02_05 from frame 200 of the test part (Table 6 trac
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +74,7 @@ def run_validation(
         _render_test,
         _settings,
         choose_test_clip,
+        summarise_trials,
     )
     from gcmfa.tracking.datasets import all_clips
     from gcmfa.tracking.evaluate import evaluate_result
@@ -98,15 +98,13 @@ def run_validation(
         obs = load_observations(open_sequence(seq), seed=seed)
         entry = {"clip": clip_id, "first_frame": start, "held_out": list(held), "capacities": {}}
         for name, cap in CAPACITIES.items():
-            tic = time.perf_counter()
             params, prior, model_path, t5 = _fit_action(
                 action, out / name, {**base, **cap}, seed, held
             )
-            fit_seconds = time.perf_counter() - tic
             cover = round_trip_mm(
                 params, gt["pose"], gt["heading"], gt["pelvis"], sequence_skeleton(gt)
             )
-            errs, spf = [], []
+            runs = []
             for trial in range(trials):
                 res = track_sequence(
                     params,
@@ -118,16 +116,17 @@ def run_validation(
                     init_from_groundtruth=True,
                     observations=obs,
                 )
-                errs.append(float(evaluate_result(res, gt).mean_mm))
-                spf.append(float(res["seconds_per_frame"]))
+                runs.append((res, evaluate_result(res, gt)))
+            m = summarise_trials(runs)  # Table 6's summary: mean of trial means, median s/frame
+            errs = m["trial_mean_mm"]
             entry["capacities"][name] = {
                 "num_components": t5["num_components"],
                 "latent_dim": t5["latent_dim"],
-                "fit_seconds": fit_seconds,
+                "fit_seconds": t5["fit_seconds"],  # the fit alone, as Table 5 reports it
                 "round_trip_mm": cover,
                 "mht_mm": errs,
-                "mean_mm": float(np.mean(errs)),
-                "seconds_per_frame": float(np.median(spf)),
+                "mean_mm": m["mean_mm"],
+                "seconds_per_frame": m["seconds_per_frame"],
             }
             if progress:
                 e = entry["capacities"][name]
