@@ -6,6 +6,7 @@ Writes DIR/validation.json (default bench/results/table6_validation) and prints 
 
 import argparse
 
+from gcmfa.errors import InputError
 from gcmfa.experiments.table6_validation import format_validation, run_validation
 
 
@@ -18,7 +19,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
     actions = a.actions.split(",") if a.actions else None
-    result = run_validation(a.out, actions, frames=a.frames, trials=a.trials, seed=a.seed)
+    try:
+        result = run_validation(a.out, actions, frames=a.frames, trials=a.trials, seed=a.seed)
+    except InputError as err:  # one line and exit 2, as the CLI does
+        p.error(str(err))
     print(format_validation(result))
 
 

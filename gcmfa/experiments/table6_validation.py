@@ -68,6 +68,7 @@ def run_validation(
       "seconds_per_frame"}}, "chosen"}}}``.
     """
     from gcmfa.atomic import atomic_file
+    from gcmfa.errors import InputError
     from gcmfa.experiments.table6 import (
         CAPACITIES,
         _fit_action,
@@ -81,9 +82,14 @@ def run_validation(
     from gcmfa.tracking.sequence import open_sequence, read_groundtruth
     from gcmfa.tracking.track import load_observations, sequence_skeleton, track_sequence
 
+    acts = tuple(actions or VALIDATION_CLIPS)
+    unknown = sorted(set(acts) - set(VALIDATION_CLIPS))
+    if unknown:  # before minutes of fitting, and before any folder is made
+        raise InputError(f"unknown action(s) {unknown}; known: {sorted(VALIDATION_CLIPS)}")
+    if int(frames) < 1 or int(trials) < 1:
+        raise InputError(f"frames and trials must be >= 1, got {frames} and {trials}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    acts = tuple(actions or VALIDATION_CLIPS)
     base = _settings(quick=False)
     result = {
         "settings": dict(frames=frames, trials=trials, seed=seed, capacities=CAPACITIES),

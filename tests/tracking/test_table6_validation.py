@@ -1,9 +1,11 @@
 """The capacity validation's coverage measure: the round trip f_g->x(f_x->g(pose)) in mm."""
 
 import numpy as np
+import pytest
 
+from gcmfa.errors import InputError
 from gcmfa.experiments.table6 import CAPACITIES, CAPACITY, choose_test_clip
-from gcmfa.experiments.table6_validation import VALIDATION_CLIPS, round_trip_mm
+from gcmfa.experiments.table6_validation import VALIDATION_CLIPS, round_trip_mm, run_validation
 from gcmfa.models.types import GCMFAParams
 from gcmfa.tracking.datasets import action_clips
 from gcmfa.tracking.poses import POSE_DIM
@@ -38,3 +40,11 @@ def test_validation_clips_are_not_the_table6_clips():
         train = {c.clip_id for c in action_clips(action, "train")}
         assert clip not in train or clip in held, action
         assert CAPACITY[action] in CAPACITIES
+
+
+@pytest.mark.parametrize("kwargs", [dict(actions=["walk", "swim"]), dict(frames=0), dict(trials=0)])
+def test_bad_settings_are_refused_before_any_work(tmp_path, kwargs):
+    out = tmp_path / "v"
+    with pytest.raises(InputError):
+        run_validation(out, **kwargs)
+    assert not out.exists()
