@@ -343,7 +343,7 @@ def run_table6(
         tmp.write_text(json.dumps(result, indent=1))
     with atomic_file(out / "table6.md") as tmp:
         tmp.write_text(format_tables(result) + "\n")
-    _fig4(out / "fig4_error.png", result)
+    plot_fig4(out / "fig4_error.png", result)
     (out / "table6.partial.json").unlink(missing_ok=True)  # the complete result replaces it
     return result
 
@@ -390,7 +390,12 @@ def _overlay(path, seq, res, gt):
     save_sequence_overlay(path, seq, frames, estimate=joints)
 
 
-def _fig4(path, result):
+def plot_fig4(path, result, floors=None):
+    """Fig. 4 analogue: each method's error against frame, one panel per action.
+
+    ``floors`` (optional, action -> per-frame mm): the best latent point of each frame
+    (:mod:`gcmfa.experiments.latent_floor`), drawn dashed with the target 0.6 x the APF's mean.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -404,6 +409,10 @@ def _fig4(path, result):
         for method in METHODS:
             e = result["actions"][a]["methods"][method]["per_frame_mm"]
             ax.plot(e, label=LABELS[method])
+        if floors is not None and a in floors:
+            ax.plot(floors[a], "k--", lw=1, label="best latent point (floor)")
+            apf = result["actions"][a]["methods"]["apf"]["mean_mm"]
+            ax.axhline(0.6 * apf, color="grey", lw=1, ls=":", label="target 0.6 x APF mean")
         ax.set_title(a)
         ax.set_xlabel("frame")
         ax.set_ylabel("mean 3D error (mm)")

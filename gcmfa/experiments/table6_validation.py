@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmfa.experiments.latent_floor import round_trip_mm
+
 # action -> (clip id, first frame at 60 Hz, training clip ids to hold out of the fit)
 VALIDATION_CLIPS = {
     "walk": ("cmu_daz/08_10", 0, ()),
@@ -39,22 +41,6 @@ VALIDATION_CLIPS = {
     ),
     "box": ("cmu_asf/02_05[1300:]", 200, ()),
 }
-
-
-def round_trip_mm(params, pose, heading, pelvis, skeleton) -> float:
-    """Mean marker error (mm) of f_g->x(f_x->g(pose)) against pose, posed with the true root."""
-    import jax
-    import jax.numpy as jnp
-
-    from gcmfa.inference.mappings import data_to_latent, latent_to_data
-    from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
-
-    fk = jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None))
-    x = jnp.asarray(pose, params.means.dtype)
-    h, p = jnp.asarray(heading, x.dtype), jnp.asarray(pelvis, x.dtype)
-    xr = latent_to_data(params, data_to_latent(params, x).mean)
-    markers = [np.asarray(markers_from_joints(fk(q, h, p, skeleton))) for q in (xr, x)]
-    return float(np.mean(np.linalg.norm(markers[0] - markers[1], axis=-1)))
 
 
 def run_validation(
