@@ -134,7 +134,8 @@ def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:
     Returns:
       ``{"settings": {"table6", "steps", "target_ratio"}, "actions": {action: {"clip",
       "frames", "round_trip_mm", "best_latent_mm", "best_latent_per_frame_mm", "apf_mm",
-      "mht_mm", "target_mm", "floor_meets_target"}}}``.
+      "mht_mm", "target_mm", "floor_meets_target"}}}``; ``apf_mm`` and ``mht_mm`` are the
+      Table 6 run's own errors (with its models, whatever ``models_dir`` is).
     """
     from gcmfa.errors import InputError
     from gcmfa.inference.io import load_model

@@ -108,6 +108,15 @@ def test_floor_of_a_table6_folder(tmp_path):
     assert res["best_latent_mm"] <= res["round_trip_mm"] + 1e-4
     assert res["target_mm"] == pytest.approx(600.0)
     assert res["floor_meets_target"]  # a 600 mm target is met by any floor of a walk model
+    # another model of the same action (models_dir) gives its own floor on the same clip
+    from tracker_fixtures import pca_gcmfa
+
+    other = tmp_path / "other"
+    coarse = pca_gcmfa(np.concatenate([c.pose for c in walk_clips()]), 1, 1)
+    save_model(other / "walk.npz", FittedModel(params=coarse, meta={}))
+    res1 = floor_of_table6(root, steps=50, models_dir=other)
+    assert res1["settings"]["models"] == str(other)
+    assert res1["actions"]["walk"]["best_latent_mm"] > res["best_latent_mm"] + 1.0  # d = 1
     (root / "table6.json").write_text(json.dumps({"actions": {"walk": {"methods": {
         "apf": {"mean_mm": 1e-3}, "mht": {"mean_mm": 40.0}}}}}))  # fmt: skip
     assert not floor_of_table6(root, steps=5)["actions"]["walk"]["floor_meets_target"]
