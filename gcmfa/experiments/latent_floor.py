@@ -93,18 +93,17 @@ def best_latent_points(
     def errors(g):
         return jnp.linalg.norm(markers(latent_to_data(params, g)) - true, axis=-1).mean(-1)
 
-    grad = jax.grad(lambda g: jnp.sum(errors(g)))
     b1, b2 = 0.9, 0.999
 
     @jax.jit
     def run(g0):
         def step(carry, t):
             g, m, v, best_g, best_e = carry
-            e = errors(g)
+            e, vjp = jax.vjp(errors, g)  # per-frame errors and the gradient of their sum
+            (gr,) = vjp(jnp.ones_like(e))
             better = e < best_e
             best_g = jnp.where(better[:, None], g, best_g)
             best_e = jnp.where(better, e, best_e)
-            gr = grad(g)
             m = b1 * m + (1 - b1) * gr
             v = b2 * v + (1 - b2) * gr * gr
             mh, vh = m / (1 - b1**t), v / (1 - b2**t)
