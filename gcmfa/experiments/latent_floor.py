@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-TARGET_RATIO = 0.6  # Table 6 target: MHT error <= 0.6 x the APF's
+from gcmfa.experiments.table6 import TARGET_RATIO  # MHT error <= 0.6 x the APF's
 
 
 def _as_jax(params):

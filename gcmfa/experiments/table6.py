@@ -40,6 +40,7 @@ import numpy as np
 
 METHODS = ("mht", "apf", "gplvm")
 LABELS = {"mht": "MHT (ours)", "apf": "APF", "gplvm": "GPLVM-PF"}
+TARGET_RATIO = 0.6  # the target: MHT error <= 0.6 x the APF's (the paper: roughly 0.6)
 
 
 # Model capacity per action: (max components, max latent dimension, training frames), chosen
@@ -324,7 +325,7 @@ def run_table6(
                 )
         m = entry["methods"]
         entry["targets"] = {
-            "mht_le_0.6_apf": m["mht"]["mean_mm"] <= 0.6 * m["apf"]["mean_mm"],
+            "mht_le_0.6_apf": m["mht"]["mean_mm"] <= TARGET_RATIO * m["apf"]["mean_mm"],
             "mht_lt_gplvm": m["mht"]["mean_mm"] < m["gplvm"]["mean_mm"],
             "mht_faster_than_apf": m["mht"]["seconds_per_frame"] < m["apf"]["seconds_per_frame"],
             "ratio_mht_apf": m["mht"]["mean_mm"] / m["apf"]["mean_mm"],
@@ -412,7 +413,9 @@ def plot_fig4(path, result, floors=None):
         if floors is not None and a in floors:
             ax.plot(floors[a], "k--", lw=1, label="best latent point (floor)")
             apf = result["actions"][a]["methods"]["apf"]["mean_mm"]
-            ax.axhline(0.6 * apf, color="grey", lw=1, ls=":", label="target 0.6 x APF mean")
+            ax.axhline(
+                TARGET_RATIO * apf, color="grey", lw=1, ls=":", label="target 0.6 x APF mean"
+            )
         ax.set_title(a)
         ax.set_xlabel("frame")
         ax.set_ylabel("mean 3D error (mm)")
