@@ -2,6 +2,7 @@
 
 Usage: python bench/table6.py [--quick] [--out DIR] [--seed N] [--trials R] [--frames T]
                               [--actions a,b] [--mht JSON] [--body-variation SD]
+                              [--noise none|light|realistic|heavy]
 Writes DIR/table6.{json,md}, DIR/fig4_error.png, overlays; the default DIR's JSON is also copied to
 bench/results/table6.json (an ablation or a variant in another DIR leaves that copy alone).
 """
@@ -36,6 +37,11 @@ def main() -> None:
         default=0.0,
         help="render from a body whose part radii differ by exp(SD z) from the trackers'",
     )
+    p.add_argument(
+        "--noise",
+        default="realistic",
+        help="silhouette noise level of the rendered test clips (the table's: realistic)",
+    )
     p.add_argument("--actions", default=None, help="comma list (default: all)")
     p.add_argument("--init", default="groundtruth", choices=["groundtruth", "silhouettes"])
     a = p.parse_args()
@@ -51,6 +57,7 @@ def main() -> None:
             trials=a.trials,
             mht=a.mht,
             body_variation=a.body_variation,
+            noise=a.noise,
         )
     except InputError as err:  # one line and exit 2, as the CLI does
         p.error(str(err))

@@ -173,6 +173,7 @@ def _render_test(
     seed: int,
     body_variation: float = 0.0,
     start: int = 0,
+    noise: str = "realistic",
 ) -> Path:
     from gcmfa.tracking.datasets import load_clip
     from gcmfa.tracking.render import render_sequence
@@ -186,7 +187,7 @@ def _render_test(
         m.heading[take],
         m.pelvis[take],
         m.skeleton,
-        noise="realistic",
+        noise=noise,
         seed=seed,
         body_variation=body_variation,
         source=clip.clip_id,
@@ -204,6 +205,7 @@ def run_table6(
     trials: int = 1,
     mht: dict | None = None,
     body_variation: float = 0.0,
+    noise: str = "realistic",
     progress: bool = True,
 ) -> dict:
     """Run the Table 6 / Table 5 / Fig. 4 experiment; write JSON, markdown and figures.
@@ -223,6 +225,8 @@ def run_table6(
         ``{"cluster_weight": 0.0}``); unknown names are refused before any work.
       body_variation: render the test clips from a body whose part radii differ from the
         trackers' (:func:`~gcmfa.tracking.body.vary_body`); 0: the trackers' own capsules.
+      noise: the silhouette noise level of the test clips
+        (:data:`~gcmfa.tracking.silhouette_noise.NOISE_LEVELS`; the table's is ``realistic``).
 
     Returns:
       The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
@@ -235,11 +239,13 @@ def run_table6(
     from gcmfa.tracking.evaluate import evaluate_result
     from gcmfa.tracking.mht import MHTConfig
     from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+    from gcmfa.tracking.silhouette_noise import noise_params
     from gcmfa.tracking.track import load_observations, track_sequence
 
     if int(trials) < 1:
         raise InputError(f"trials must be >= 1, got {trials}")
     body_variation = check_body_variation(body_variation)  # before minutes of fitting
+    noise_params(noise)  # an unknown level is refused before minutes of fitting too
     mht = dict(mht or {})
     fields = set(MHTConfig.__dataclass_fields__)
     if set(mht) - fields:
@@ -268,7 +274,7 @@ def run_table6(
             "actions": list(acts),
             "seed": seed,
             "init": init,
-            "noise": "realistic",
+            "noise": noise,
             "quick": quick,
             "trials": int(trials),
             "mht": mht,
@@ -286,7 +292,7 @@ def run_table6(
         params, prior, model_path, t5 = _fit_action(
             action, out, action_settings(action, st), seed, held_out
         )
-        seq = _render_test(action, clip, out, st["frames"], seed, body_variation)
+        seq = _render_test(action, clip, out, st["frames"], seed, body_variation, noise=noise)
         gt = read_groundtruth(seq)
         obs = load_observations(open_sequence(seq), seed=seed)
         entry = {
@@ -461,7 +467,7 @@ def format_tables(result: dict) -> str:
     s = result["settings"]
     lines += [
         "",
-        f"settings: {s['frames']} frames, realistic noise, init={s['init']}, "
+        f"settings: {s['frames']} frames, {s.get('noise', 'realistic')} noise, init={s['init']}, "
         f"particles={s['particles']}, seed={s['seed']}, trials={s.get('trials', 1)}, "
         f"quick={s['quick']}"
         + (f", MHT overrides {s['mht']}" if s.get("mht") else "")

@@ -1,5 +1,6 @@
 """The Table 6 experiment's bookkeeping: trials are summarised and printed as documented."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -79,3 +80,28 @@ def test_bad_body_variation_is_refused_before_any_work(tmp_path, sd):
     with pytest.raises(InputError, match="body variation must be"):
         run_table6(tmp_path / "out", body_variation=sd)
     assert not (tmp_path / "out").exists()
+
+
+def test_unknown_noise_level_is_refused_before_any_work(tmp_path):
+    with pytest.raises(InputError, match="unknown level 'hevay'"):
+        run_table6(tmp_path / "out", noise="hevay")
+    assert not (tmp_path / "out").exists()
+
+
+def test_test_clip_is_rendered_at_the_requested_noise_level(tmp_path):
+    from gcmfa.experiments.table6 import _render_test, choose_test_clip
+    from gcmfa.tracking.sequence import open_sequence
+
+    clip = choose_test_clip("walk")[0]
+    fg = {}
+    for level in ("none", "heavy"):
+        seq = open_sequence(_render_test("walk", clip, tmp_path / level, 2, 0, noise=level))
+        assert seq.meta["noise"] == level
+        fg[level] = {
+            p.relative_to(seq.root): cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0
+            for p in seq.root.rglob("*.png")
+        }
+    both = set(fg["none"]) & set(fg["heavy"])  # a heavy camera frame may be dropped
+    assert len(both) >= 3
+    # Heavy noise moves many pixels of the clean silhouettes (shadows, ragged edges, blobs, ...).
+    assert np.mean([np.mean(fg["none"][k] != fg["heavy"][k]) for k in both]) > 1e-3
