@@ -48,6 +48,7 @@ References:
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from typing import Any
@@ -305,6 +306,7 @@ def make_guide(guide: str = "meanfield", init_values: dict[str, Array] | None = 
     return AutoNormal(handlers.block(gcmfa_model, hide=["assignment"]), init_loc_fn=init_loc_fn)
 
 
+@functools.partial(jax.jit, static_argnames="config")  # eagerly: ~100 op-by-op compilations
 def init_guide_params(
     key: Array, data: Array, config: GCMFAConfig, prior: GCMFAPrior
 ) -> dict[str, Array]:
@@ -541,7 +543,13 @@ def fit_svi(
     with warnings.catch_warnings():
         # S = 1: Trace_ELBO sees the (deterministic) discrete assignment site and warns
         warnings.filterwarnings("ignore", message="Currently, SVI with Trace_ELBO")
-        state = svi.init(k_run, data, config, prior, init_params=init_params)
+        # SVI.init traces the model and guide; run eagerly that is hundreds of op-by-op
+        # compilations (measured: 21 s meanfield, 31 s autonormal on 2 CPU cores), jitted one
+        # (2 s, 4 s) with the same state. The autoguide's prototype is built inside, as in
+        # _elbo_fn.
+        state = jax.jit(lambda k, d, p, ip: svi.init(k, d, config, p, init_params=ip))(
+            k_run, data, prior, init_params
+        )
     # the compiled runner depends on the structure and, for autonormal, on nothing else either
     # (the initial values enter through the state), so it is cached
     cache_key = (
@@ -580,7 +588,7 @@ def fit_svi(
     for t_end, n in ends:
         times.append(prev + (t_end - prev) * np.arange(1, n + 1) / n)
         prev = t_end
-    params = svi.get_params(state)
+    params = jax.jit(svi.get_params)(state)  # the constraining transforms, compiled once
     return params, np.concatenate(elbos), np.concatenate(times)
 
 

@@ -80,23 +80,45 @@ def best_latent_points(
     Returns:
       ``(g (T, d), error (T,) mm)``: the best iterate of each frame, its mean marker error.
     """
-    import jax
     import jax.numpy as jnp
 
-    from gcmfa.inference.mappings import data_to_latent, latent_to_data
+    from gcmfa.inference.mappings import data_to_latent
 
     params = _as_jax(params)
     x = jnp.asarray(pose, params.means.dtype)
-    markers = _marker_fn(heading, pelvis, skeleton, x.dtype)
-    true = markers(x)
+    root = (jnp.asarray(heading, x.dtype), jnp.asarray(pelvis, x.dtype))
+    skeleton = type(skeleton)(*(jnp.asarray(a) for a in skeleton))
+    g0 = data_to_latent(params, x).mean
+    g, e = _latent_search()(params, x, g0, *root, skeleton, int(steps), float(learning_rate))
+    return np.asarray(g), np.asarray(e)
 
-    def errors(g):
-        return jnp.linalg.norm(markers(latent_to_data(params, g)) - true, axis=-1).mean(-1)
+
+_SEARCH = None
+
+
+def _latent_search():
+    """The jitted Adam search of :func:`best_latent_points`, built once per process (compiled
+    once per shape and step count, not once per call)."""
+    global _SEARCH
+    if _SEARCH is not None:
+        return _SEARCH
+    import functools
+
+    import jax
+    import jax.numpy as jnp
+
+    from gcmfa.inference.mappings import latent_to_data
 
     b1, b2 = 0.9, 0.999
 
-    @jax.jit
-    def run(g0):
+    @functools.partial(jax.jit, static_argnames="steps")
+    def search(params, x, g0, heading, pelvis, skeleton, steps, learning_rate):
+        markers = _marker_fn(heading, pelvis, skeleton, x.dtype)
+        true = markers(x)
+
+        def errors(g):
+            return jnp.linalg.norm(markers(latent_to_data(params, g)) - true, axis=-1).mean(-1)
+
         def step(carry, t):
             g, m, v, best_g, best_e = carry
             e, vjp = jax.vjp(errors, g)  # per-frame errors and the gradient of their sum
@@ -118,8 +140,8 @@ def best_latent_points(
         better = e < best_e
         return jnp.where(better[:, None], g, best_g), jnp.where(better, e, best_e)
 
-    g, e = run(data_to_latent(params, x).mean)
-    return np.asarray(g), np.asarray(e)
+    _SEARCH = search
+    return _SEARCH
 
 
 def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:

@@ -119,7 +119,7 @@ def test_floor_of_a_table6_folder(tmp_path):
     assert res1["actions"]["walk"]["best_latent_mm"] > res["best_latent_mm"] + 1.0  # d = 1
     (root / "table6.json").write_text(json.dumps({"actions": {"walk": {"methods": {
         "apf": {"mean_mm": 1e-3}, "mht": {"mean_mm": 40.0}}}}}))  # fmt: skip
-    assert not floor_of_table6(root, steps=5)["actions"]["walk"]["floor_meets_target"]
+    assert not floor_of_table6(root, steps=50)["actions"]["walk"]["floor_meets_target"]
 
 
 def test_bad_folders_are_refused_with_one_line(tmp_path):
