@@ -540,16 +540,21 @@ def fit_svi(
     model = svi_model(prior, config, guide)
     g = make_guide(guide, init_values)
     svi = SVI(model, g, numpyro.optim.Adam(lr), elbo_loss(num_particles, config))
+
+    # SVI.init traces the model and guide; eagerly that is hundreds of op-by-op compilations
+    # (measured on 2 CPU cores: 21 s for the meanfield guide, 2 s jitted, the same state).
+    # Not for AutoNormal: it keeps the prototype trace it builds here, and a traced one holds
+    # tracers that break the runner for a prior whose support depends on its parameters
+    # (e.g. a TruncatedNormal's lower bound; test_svi_agreement checks it).
+    def init(k, d, p, ip):
+        return svi.init(k, d, config, p, init_params=ip)
+
+    if guide == "meanfield":
+        init = jax.jit(init)
     with warnings.catch_warnings():
         # S = 1: Trace_ELBO sees the (deterministic) discrete assignment site and warns
         warnings.filterwarnings("ignore", message="Currently, SVI with Trace_ELBO")
-        # SVI.init traces the model and guide; run eagerly that is hundreds of op-by-op
-        # compilations (measured: 21 s meanfield, 31 s autonormal on 2 CPU cores), jitted one
-        # (2 s, 4 s) with the same state. The autoguide's prototype is built inside, as in
-        # _elbo_fn.
-        state = jax.jit(lambda k, d, p, ip: svi.init(k, d, config, p, init_params=ip))(
-            k_run, data, prior, init_params
-        )
+        state = init(k_run, data, prior, init_params)
     # the compiled runner depends on the structure and, for autonormal, on nothing else either
     # (the initial values enter through the state), so it is cached
     cache_key = (

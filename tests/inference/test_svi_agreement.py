@@ -8,12 +8,14 @@
    posterior means of identifiable quantities: the data covariance Lambda Sigma Lambda^T + Psi,
    the mean, and E[noise precision].
 4. A non-conjugate prior (LogNormal on the ARD precisions) runs in SVI; CAVI raises
-   NotImplementedError.
+   NotImplementedError. A prior whose support depends on its parameters (a TruncatedNormal) runs
+   with both guides.
 
 Everything runs in float64 at N <= 100 and a few hundred steps; larger versions are ``slow``.
 """
 
 import warnings
+from typing import NamedTuple
 
 import jax
 
@@ -21,6 +23,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import numpyro.distributions as dist  # noqa: E402
 import pytest  # noqa: E402
 
 from gcmfa.inference import cavi, initialise, svi  # noqa: E402
@@ -192,6 +195,36 @@ def test_nonconjugate_prior_svi_runs_and_cavi_refuses():
     )
     with pytest.raises(NotImplementedError, match="LogNormalPrior"):
         cavi.fit_cavi(x, config, prior, (init.resp, init.latent_mean), dtype=F64, progress=False)
+
+
+class _TruncatedNormalPrior(NamedTuple):
+    """A prior whose support depends on a parameter (its lower bound)."""
+
+    loc: jax.Array
+    scale: jax.Array
+    low: jax.Array
+    conjugate = False
+
+    def distribution(self, shape):
+        loc, scale, low = (jnp.broadcast_to(a, shape) for a in self)
+        return dist.TruncatedNormal(loc, scale, low=low).to_event(len(shape))
+
+
+@pytest.mark.parametrize("guide", ["meanfield", "autonormal"])
+def test_prior_with_parameter_dependent_support_fits_with_either_guide(guide):
+    # A regression check: an AutoNormal whose prototype trace was built under jit held tracers, and
+    # the support of this prior (greater_than(low)) made its runner fail.
+    x, config, prior = _problem(1, 2, 4, 30, seed=7)
+    one = jnp.asarray(1.0, F64)
+    prior = prior._replace(ard=_TruncatedNormalPrior(one, one, 0.01 * one))
+    params, elbo_trace, _ = svi.fit_svi(
+        jax.random.PRNGKey(8), x, config, prior, guide=guide, num_steps=20, lr=0.02
+    )
+    assert np.all(np.isfinite(elbo_trace))
+    value, _, _ = svi.mc_elbo(
+        jax.random.PRNGKey(9), params, x, config, prior, guide=guide, num_particles=4, num_keys=2
+    )
+    assert np.isfinite(value)
 
 
 def test_guide_params_round_trip(two_components):
