@@ -399,9 +399,11 @@ def _prior_key(prior: GCMFAPrior):
 _ELBO_CACHE: dict = {}
 
 
-def _elbo_fn(config: GCMFAConfig, prior: GCMFAPrior, guide: str, num_particles: int):
-    """A jitted ``(key, params, data, prior) -> ELBO estimate``, cached per structure."""
-    cache_key = (config, _prior_key(prior), guide, num_particles)
+def _elbo_fn(config: GCMFAConfig, prior: GCMFAPrior, guide: str, num_particles: int, data):
+    """A jitted ``(key, params, data, prior) -> ELBO estimate``, cached per structure and data
+    shape: an AutoNormal builds its prototype (plate sizes included) on its first trace, so a
+    guide must not be reused for another number of data points."""
+    cache_key = (config, _prior_key(prior), guide, num_particles, data.shape, str(data.dtype))
     if cache_key not in _ELBO_CACHE:
         model = svi_model(prior, config, guide)
         g = make_guide(guide)
@@ -439,8 +441,8 @@ def mc_elbo(
     Returns:
       (mean, standard error, the per-key estimates (num_keys,)).
     """
-    fn = _elbo_fn(config, prior, _check_guide(guide), num_particles)
     data = jnp.asarray(data)
+    fn = _elbo_fn(config, prior, _check_guide(guide), num_particles, data)
     values = np.asarray(
         [float(fn(k, params, data, prior)) for k in jax.random.split(key, num_keys)]
     )

@@ -212,7 +212,7 @@ class _TruncatedNormalPrior(NamedTuple):
 
 @pytest.mark.parametrize("guide", ["meanfield", "autonormal"])
 def test_prior_with_parameter_dependent_support_fits_with_either_guide(guide):
-    # A regression check: an AutoNormal whose prototype trace was built under jit held tracers, and
+    # Regression checks: an AutoNormal whose prototype trace was built under jit held tracers, and
     # the support of this prior (greater_than(low)) made its runner fail.
     x, config, prior = _problem(1, 2, 4, 30, seed=7)
     one = jnp.asarray(1.0, F64)
@@ -225,6 +225,20 @@ def test_prior_with_parameter_dependent_support_fits_with_either_guide(guide):
         jax.random.PRNGKey(9), params, x, config, prior, guide=guide, num_particles=4, num_keys=2
     )
     assert np.isfinite(value)
+    # the same structure on fewer data points (the local factors cut to them) is a new guide: an
+    # AutoNormal's prototype fixes its plate size, and reusing it failed with "invalid shape"
+    fewer = {k: v[:20] if v.shape[:1] == (30,) else v for k, v in params.items()}
+    value20, _, _ = svi.mc_elbo(
+        jax.random.PRNGKey(9),
+        fewer,
+        x[:20],
+        config,
+        prior,
+        guide=guide,
+        num_particles=4,
+        num_keys=2,
+    )
+    assert np.isfinite(value20) and value20 != value
 
 
 def test_guide_params_round_trip(two_components):
