@@ -443,9 +443,13 @@ def mc_elbo(
     """
     data = jnp.asarray(data)
     fn = _elbo_fn(config, prior, _check_guide(guide), num_particles, data)
-    values = np.asarray(
-        [float(fn(k, params, data, prior)) for k in jax.random.split(key, num_keys)]
-    )
+    with warnings.catch_warnings():
+        # S = 1 (Trace_ELBO): the one-category assignment site is in the model only (hidden from
+        # the AutoNormal, as at S > 1 where it is enumerated); it is deterministic, log p = 0
+        warnings.filterwarnings("ignore", message="Found vars in model but not guide")
+        values = np.asarray(
+            [float(fn(k, params, data, prior)) for k in jax.random.split(key, num_keys)]
+        )
     se = float(values.std(ddof=1) / np.sqrt(num_keys)) if num_keys > 1 else float("nan")
     return float(values.mean()), se, values
 
@@ -570,7 +574,9 @@ def fit_svi(
         id(svi) if guide == "autonormal" else None,
     )
     chunk_size = max(1, min(chunk_size, num_steps))
-    run_chunk = _runner(svi, config, cache_key, chunk_size, state, data, prior)
+    with warnings.catch_warnings():  # S = 1, autonormal: as in mc_elbo
+        warnings.filterwarnings("ignore", message="Found vars in model but not guide")
+        run_chunk = _runner(svi, config, cache_key, chunk_size, state, data, prior)
 
     bar = None
     if progress:
