@@ -48,6 +48,7 @@ References:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 import warnings
@@ -443,15 +444,24 @@ def mc_elbo(
     """
     data = jnp.asarray(data)
     fn = _elbo_fn(config, prior, _check_guide(guide), num_particles, data)
-    with warnings.catch_warnings():
-        # S = 1 (Trace_ELBO): the one-category assignment site is in the model only (hidden from
-        # the AutoNormal, as at S > 1 where it is enumerated); it is deterministic, log p = 0
-        warnings.filterwarnings("ignore", message="Found vars in model but not guide")
+    with _quiet_single_component():
         values = np.asarray(
             [float(fn(k, params, data, prior)) for k in jax.random.split(key, num_keys)]
         )
     se = float(values.std(ddof=1) / np.sqrt(num_keys)) if num_keys > 1 else float("nan")
     return float(values.mean()), se, values
+
+
+@contextlib.contextmanager
+def _quiet_single_component():
+    """Silence NumPyro's two warnings about the S = 1 assignment site, which is harmless: with one
+    component it is a one-category (deterministic, log p = 0) site that ``Trace_ELBO`` sees in the
+    model (it warns on tracing) and that the AutoNormal does not have (hidden from it, as at
+    S > 1 where the model enumerates it)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Currently, SVI with Trace_ELBO")
+        warnings.filterwarnings("ignore", message="Found vars in model but not guide")
+        yield
 
 
 def _prime_autoguide(guide, data, config, prior) -> None:
@@ -557,9 +567,7 @@ def fit_svi(
 
     if guide == "meanfield":
         init = jax.jit(init)
-    with warnings.catch_warnings():
-        # S = 1: Trace_ELBO sees the (deterministic) discrete assignment site and warns
-        warnings.filterwarnings("ignore", message="Currently, SVI with Trace_ELBO")
+    with _quiet_single_component():
         state = init(k_run, data, prior, init_params)
     # the compiled runner depends on the structure and, for autonormal, on nothing else either
     # (the initial values enter through the state), so it is cached
@@ -574,8 +582,7 @@ def fit_svi(
         id(svi) if guide == "autonormal" else None,
     )
     chunk_size = max(1, min(chunk_size, num_steps))
-    with warnings.catch_warnings():  # S = 1, autonormal: as in mc_elbo
-        warnings.filterwarnings("ignore", message="Found vars in model but not guide")
+    with _quiet_single_component():
         run_chunk = _runner(svi, config, cache_key, chunk_size, state, data, prior)
 
     bar = None

@@ -19,6 +19,7 @@ not the model, is what loses (``bench/latent_floor.py`` reports both for a Table
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -93,17 +94,10 @@ def best_latent_points(
     return np.asarray(g), np.asarray(e)
 
 
-_SEARCH = None
-
-
+@functools.cache
 def _latent_search():
     """The jitted Adam search of :func:`best_latent_points`, built once per process (compiled
     once per shape and step count, not once per call)."""
-    global _SEARCH
-    if _SEARCH is not None:
-        return _SEARCH
-    import functools
-
     import jax
     import jax.numpy as jnp
 
@@ -140,8 +134,7 @@ def _latent_search():
         better = e < best_e
         return jnp.where(better[:, None], g, best_g), jnp.where(better, e, best_e)
 
-    _SEARCH = search
-    return _SEARCH
+    return search
 
 
 def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:
