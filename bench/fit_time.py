@@ -4,7 +4,7 @@
 
 - ``scurve``: 1200 S-curve points (Roweis generator, noise 0.06), VBGCMFA with splits + ARD.
 - ``mocap``: up to 3000 x 28 pose vectors of the shipped ``walk`` training split
-  (:func:`gcmfa.tracking.datasets.load_action`); if the mocap package or data is missing, synthetic
+  (:func:`gcmfa.tracking.mocap.datasets.load_action`); if the mocap package or data is missing, synthetic
   28-D data from a random GCMFA (S=6, d=3) is used and the JSON says so.
 - ``per_sweep``: seconds per jitted :func:`gcmfa.inference.cavi.cavi_step` (after compilation) for
   N in {1000, 3000} and capacity K in {5, 20} (d=5, D=28), and the ratio to the smallest case
@@ -29,12 +29,12 @@ import numpy as np
 
 def _mocap(n: int):
     try:
-        from gcmfa.tracking import datasets
+        from gcmfa.tracking.mocap import datasets
 
         data = datasets.load_action("walk", "train")
         x = np.asarray(data.pose, np.float64)
         step = max(1, len(x) // n)
-        return x[::step][:n], "gcmfa.tracking.datasets.load_action('walk', 'train')"
+        return x[::step][:n], "gcmfa.tracking.mocap.datasets.load_action('walk', 'train')"
     except Exception as err:  # noqa: BLE001 - fall back to synthetic data and say so
         from gcmfa.models.synthetic import random_params, sample_gcmfa
         from gcmfa.models.types import GCMFAConfig

@@ -7,7 +7,7 @@ Writes ``<out>/inference_compare.json``: per data set the output of
 CAVI's parameters with its SE, each guide's final ELBO and wall-clock, the common target and each
 method's time to reach it, ``speed_ratio`` = SVI time / CAVI time). All methods run in this process
 from the same start with compilation excluded, so the ratios are comparable on a shared machine;
-absolute seconds are not. Mocap poses come from :func:`gcmfa.tracking.datasets.load_action`
+absolute seconds are not. Mocap poses come from :func:`gcmfa.tracking.mocap.datasets.load_action`
 (``walk``/``train``, every k-th frame); the set is skipped with a note if the data are missing.
 """
 
@@ -37,7 +37,7 @@ def scurve_data(n: int) -> np.ndarray:
 
 
 def mocap_data(n: int) -> np.ndarray:
-    from gcmfa.tracking.datasets import load_action
+    from gcmfa.tracking.mocap.datasets import load_action
 
     pose = np.asarray(load_action("walk", "train").pose, dtype=np.float64)
     pose = pose[:: max(1, pose.shape[0] // n)][:n]

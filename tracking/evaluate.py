@@ -6,7 +6,7 @@ shoulders, elbows, wrists, hips, knees, ankles, head), skipping a marker that ei
 the sequence score is the mean and standard deviation of the per-frame errors. On a tree model the
 "mean of two distances" of thorax/elbows/knees reduces to one distance because proximal and
 distal points coincide; the markers here come from
-``gcmfa.tracking.kinematics.markers_from_joints`` in the order of ``MARKER_NAMES``.
+``gcmfa.tracking.mocap.kinematics.markers_from_joints`` in the order of ``MARKER_NAMES``.
 
 A marker that is NaN in either array is skipped (HumanEva's disabled joints); a frame with no
 usable marker is left out of the sequence statistics and reported as NaN (``null`` in JSON).

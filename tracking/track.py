@@ -1,9 +1,9 @@
 """Track a silhouette sequence with one of the three trackers: the code behind ``gcmfa track``.
 
-:func:`track_sequence` opens a sequence folder (:mod:`gcmfa.tracking.sequence`), takes the
+:func:`track_sequence` opens a sequence folder (:mod:`gcmfa.tracking.observe.sequence`), takes the
 subject's skeleton from its ground truth if present (HumanEva gives each subject's body
 measurements; a sequence without ground truth uses the default adult skeleton), builds the shared
-likelihood (:func:`gcmfa.tracking.likelihood.make_log_likelihood_fn`), preprocesses every frame
+likelihood (:func:`gcmfa.tracking.observe.likelihood.make_log_likelihood_fn`), preprocesses every frame
 (a frame without a usable silhouette becomes ``None``: prediction only), runs the tracker and
 returns the estimates with their 15 HumanEva markers.
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.models.types import GCMFAParams
-from gcmfa.tracking.filtering import (
+from gcmfa.tracking.filters.base import (
     TrackEstimate,
     TrackingPrior,
     load_tracking_prior,
@@ -55,12 +55,12 @@ def gplvm_cache_path(model_path) -> Path:
 
 def check_pose_dim(params: GCMFAParams, source: str = "model") -> None:
     """Refuse a model whose data dimension is not the skeleton's pose dimension."""
-    from gcmfa.tracking.skeleton import POSE_DIM
+    from gcmfa.tracking.mocap.skeleton import POSE_DIM
 
     if params.obs_dim != POSE_DIM:
         raise InputError(
             f"{source}: pose dimension {params.obs_dim}, but the tracker's skeleton has pose "
-            f"vectors of {POSE_DIM} numbers (gcmfa.tracking.skeleton.POSE_LAYOUT); fit the model "
+            f"vectors of {POSE_DIM} numbers (gcmfa.tracking.mocap.skeleton.POSE_LAYOUT); fit the model "
             "on mocap poses"
         )
 
@@ -88,7 +88,7 @@ def load_training_clips(sources) -> tuple[list, list, list]:
     """Poses, pelvis and heading clips from mocap files or ``.npz`` files.
 
     A ``.npz`` holds ``pose`` (T, D) and optionally ``pelvis`` (T, 3), ``heading`` (T,) (one clip).
-    Mocap files are read by :func:`gcmfa.tracking.poses.load_file` at 60 Hz.
+    Mocap files are read by :func:`gcmfa.tracking.mocap.poses.load_file` at 60 Hz.
     """
     poses, pelvis, heading = [], [], []
     for src in sources:
@@ -106,7 +106,7 @@ def load_training_clips(sources) -> tuple[list, list, list]:
                 pelvis.append(arrays["pelvis"])
                 heading.append(arrays["heading"])
         else:
-            from gcmfa.tracking.poses import load_file
+            from gcmfa.tracking.mocap.poses import load_file
 
             m = load_file(path)
             poses.append(m.pose)
@@ -161,11 +161,11 @@ def build_tracker(
     training poses (every k-th, so all clips are represented), or loaded from ``MODEL.gplvm.npz`` when that matches.
     """
     if method == "mht":
-        from gcmfa.tracking.mht import MHTConfig, MultipleHypothesisTracker
+        from gcmfa.tracking.filters.mht import MHTConfig, MultipleHypothesisTracker
 
         return MultipleHypothesisTracker(log_lik, params, prior, cameras, mht_config or MHTConfig())
     if method == "apf":
-        from gcmfa.tracking.apf import AnnealedParticleFilter, APFConfig
+        from gcmfa.tracking.filters.apf import AnnealedParticleFilter, APFConfig
 
         cfg = (
             APFConfig()
@@ -174,8 +174,8 @@ def build_tracker(
         )
         return AnnealedParticleFilter(log_lik, prior, cameras, cfg)
     if method == "gplvm":
-        from gcmfa.tracking.gplvm import fit_gplvm, fit_or_load_gplvm
-        from gcmfa.tracking.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
+        from gcmfa.tracking.filters.gplvm import fit_gplvm, fit_or_load_gplvm
+        from gcmfa.tracking.filters.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
 
         every = max(1, int(np.ceil(len(prior.poses) / gplvm_points)))  # spread over all clips
         poses = np.asarray(prior.poses)[::every]
@@ -198,7 +198,7 @@ def build_tracker(
 
 def sequence_skeleton(gt):
     """The subject's skeleton from the ground truth (``skeleton_*`` arrays) or the default."""
-    from gcmfa.tracking.skeleton import Skeleton, default_skeleton, make_skeleton
+    from gcmfa.tracking.mocap.skeleton import Skeleton, default_skeleton, make_skeleton
 
     if gt is not None and all(f"skeleton_{f}" in gt for f in Skeleton._fields):
         return make_skeleton(*(gt[f"skeleton_{f}"] for f in Skeleton._fields))
@@ -212,7 +212,7 @@ def iter_observations(seq, num_frames: int | None = None, seed: int = 0):
     A generator, because a frame's distance transforms take C x H x W floats (3.7 MB for three
     640 x 480 cameras): a HumanEva trial of 1200 frames held at once would take 4.4 GB.
     """
-    from gcmfa.tracking.observations import load_frame
+    from gcmfa.tracking.observe.observations import load_frame
 
     n = seq.num_frames if num_frames is None else min(num_frames, seq.num_frames)
     for t in range(n):
@@ -246,10 +246,10 @@ def track_sequence(
       ``frames`` (T,), ``observed`` (T,) bool, ``seconds_per_frame`` (), ``seconds`` (T,),
       ``setup_seconds`` () (building the tracker, e.g. fitting the GPLVM).
     """
-    from gcmfa.tracking.body import body_from_skeleton
-    from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
-    from gcmfa.tracking.likelihood import make_log_likelihood_fn
-    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
+    from gcmfa.tracking.observe.body import body_from_skeleton
+    from gcmfa.tracking.observe.likelihood import make_log_likelihood_fn
+    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
 
     check_pose_dim(params, str(model_path or "model"))
     seq = open_sequence(seq_path)

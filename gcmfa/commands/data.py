@@ -48,7 +48,7 @@ def add_parser(subparsers) -> None:
 
 
 def run_list(args: argparse.Namespace) -> int:
-    from gcmfa.tracking import datasets
+    from gcmfa.tracking.mocap import datasets
 
     out = {"data_root": str(datasets.data_root()), "fps": datasets.TARGET_FPS, "actions": {}}
     for name, spec in datasets.registry().items():
@@ -85,7 +85,7 @@ def _check_finite(data, where):
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from gcmfa.tracking import datasets, poses
+    from gcmfa.tracking.mocap import datasets, poses
 
     src = args.source
     target = None if args.native_rate else datasets.TARGET_FPS
@@ -137,9 +137,9 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def export_arrays(data, heading_in_pose: bool = False) -> dict:
-    """The arrays of a ``gcmfa data export`` file for an :class:`~gcmfa.tracking.datasets.ActionData`."""
-    from gcmfa.tracking import datasets
-    from gcmfa.tracking.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
+    """The arrays of a ``gcmfa data export`` file for an :class:`~gcmfa.tracking.mocap.datasets.ActionData`."""
+    from gcmfa.tracking.mocap import datasets
+    from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
 
     args_heading = heading_in_pose
     return {
@@ -160,7 +160,7 @@ def export_arrays(data, heading_in_pose: bool = False) -> dict:
 
 def export_action(action: str, split: str, path, heading_in_pose: bool = False) -> dict:
     """Export an action's split to ``path`` (atomically) in the ``gcmfa data export`` format."""
-    from gcmfa.tracking import datasets
+    from gcmfa.tracking.mocap import datasets
 
     data = datasets.load_action(action, split, heading_in_pose=heading_in_pose)
     _check_finite(data, f"{action}/{split}")

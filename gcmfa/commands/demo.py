@@ -43,7 +43,7 @@ def _stage_data(out: Path, quick: bool) -> dict:
     import numpy as np
 
     from gcmfa.commands.data import export_action
-    from gcmfa.tracking.datasets import ACTIONS, registry
+    from gcmfa.tracking.mocap.datasets import ACTIONS, registry
 
     summary = {}
     reg = registry()

@@ -24,7 +24,7 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     from gcmfa.errors import InputError
     from gcmfa.tracking.evaluate import error_summary, evaluate_result, load_result
-    from gcmfa.tracking.sequence import read_groundtruth
+    from gcmfa.tracking.observe.sequence import read_groundtruth
 
     result = load_result(args.result)
     gt = read_groundtruth(args.seq)

@@ -1,10 +1,10 @@
 """``gcmfa render MOCAP --out SEQ``: a multi-view silhouette sequence from motion capture.
 
 MOCAP is a BVH file, an AMC file (with ``--asf``), a DeepMimic clip, or ``ACTION:CLIP`` from the
-dataset registry (:mod:`gcmfa.tracking.datasets`). The clip is resampled to 60 Hz, posed on the
+dataset registry (:mod:`gcmfa.tracking.mocap.datasets`). The clip is resampled to 60 Hz, posed on the
 capsule body model, centred in the capture area, rendered exactly in every camera (the default
 3-camera rig or ``--cameras`` .cal files), corrupted with ``--noise`` and written in the layout
-of :mod:`gcmfa.tracking.sequence`.
+of :mod:`gcmfa.tracking.observe.sequence`.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def resolve_clip(spec: str) -> str:
     (``walk:07_11``), or an index into the action's test clips (``walk:0``).
     """
     from gcmfa.errors import InputError
-    from gcmfa.tracking import datasets
+    from gcmfa.tracking.mocap import datasets
 
     clips = datasets.all_clips()
     if spec in clips:
@@ -133,13 +133,13 @@ def resolve_clip(spec: str) -> str:
 def load_motion(spec: str, asf: str | None, fps: float):
     """Load MOCAP: a file path or ``ACTION:CLIP`` from the registry -> (Motion, source string)."""
     from gcmfa.errors import InputError
-    from gcmfa.tracking import poses
+    from gcmfa.tracking.mocap import poses
 
     path = Path(spec)
     if path.exists() or path.suffix.lower() in (".bvh", ".amc", ".txt", ".json"):
         return poses.load_file(path, asf=asf, target_fps=fps), str(path)
     if ":" in spec or "/" in spec:
-        from gcmfa.tracking import datasets
+        from gcmfa.tracking.mocap import datasets
 
         clip_id = resolve_clip(spec)
         return datasets.load_clip(clip_id, target_fps=fps), clip_id
@@ -150,8 +150,8 @@ def run(args) -> int:
     import numpy as np
 
     from gcmfa.errors import InputError
-    from gcmfa.tracking.camera import default_rig, read_cal, stack_cameras
-    from gcmfa.tracking.render import render_sequence
+    from gcmfa.tracking.observe.camera import default_rig, read_cal, stack_cameras
+    from gcmfa.tracking.observe.render import render_sequence
 
     if args.width < 16 or args.height < 16:
         raise InputError("--width/--height: images must be at least 16x16 pixels")

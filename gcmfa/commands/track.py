@@ -90,7 +90,7 @@ def run(args) -> int:
         "predicted_only_frames": int((~result["observed"]).sum()),
         "seconds_per_frame": float(result["seconds_per_frame"]),
     }
-    from gcmfa.tracking.sequence import read_groundtruth
+    from gcmfa.tracking.observe.sequence import read_groundtruth
 
     gt = read_groundtruth(args.seq)
     if gt is not None:

@@ -41,7 +41,7 @@ def _marker_fn(heading, pelvis, skeleton, dtype):
     import jax
     import jax.numpy as jnp
 
-    from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
 
     fk = jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None))
     h, p = jnp.asarray(heading, dtype), jnp.asarray(pelvis, dtype)
@@ -153,7 +153,7 @@ def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:
     """
     from gcmfa.errors import InputError
     from gcmfa.inference.io import load_model
-    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
     from gcmfa.tracking.track import sequence_skeleton
 
     root = Path(table6_dir)

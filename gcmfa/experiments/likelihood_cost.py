@@ -3,7 +3,7 @@
 Setting: the default 3-camera rig at 640 x 480, the average skeleton (13 capsules), a
 realistic-noise render of one pose; batches of hypotheses around it. Measured:
 
-* ``loglik_ms_per_hypothesis``: :func:`gcmfa.tracking.likelihood.make_log_likelihood_fn` (forward
+* ``loglik_ms_per_hypothesis``: :func:`gcmfa.tracking.observe.likelihood.make_log_likelihood_fn` (forward
   kinematics + the bidirectional chamfer cost over 3 cameras), one jitted call per batch, best of
   ``repeats`` after a warm-up (compilation excluded);
 * ``cost_from_joints_ms_per_hypothesis``: the same without forward kinematics;
@@ -11,8 +11,8 @@ realistic-noise render of one pose; batches of hypotheses around it. Measured:
   full-image symmetric chamfer (distance transforms of the rendered mask), the raster approach
   of ``notes/tracking_anchors.md`` §3.3, on a smaller batch; reported as a ratio;
 * ``preprocess_ms_per_frame``: distance transforms + silhouette samples of 3 cameras
-  (:func:`gcmfa.tracking.observations.preprocess_masks`), and the same including the PNG reads
-  (:func:`gcmfa.tracking.observations.load_frame`).
+  (:func:`gcmfa.tracking.observe.observations.preprocess_masks`), and the same including the PNG reads
+  (:func:`gcmfa.tracking.observe.observations.load_frame`).
 """
 
 from __future__ import annotations
@@ -40,15 +40,15 @@ def run(batch_sizes=(100, 500, 1000, 2500, 5000), repeats: int = 3, raster_batch
     import jax
     import jax.numpy as jnp
 
-    from gcmfa.tracking import likelihood as lk
-    from gcmfa.tracking import observations as ob
-    from gcmfa.tracking import render
-    from gcmfa.tracking import silhouette_noise as sn
-    from gcmfa.tracking import skeleton as sk
-    from gcmfa.tracking.body import body_from_skeleton
-    from gcmfa.tracking.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, default_rig
-    from gcmfa.tracking.kinematics import forward_kinematics
-    from gcmfa.tracking.sequence import write_sequence
+    from gcmfa.tracking.mocap import skeleton as sk
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics
+    from gcmfa.tracking.observe import likelihood as lk
+    from gcmfa.tracking.observe import noise as sn
+    from gcmfa.tracking.observe import observations as ob
+    from gcmfa.tracking.observe import render
+    from gcmfa.tracking.observe.body import body_from_skeleton
+    from gcmfa.tracking.observe.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, default_rig
+    from gcmfa.tracking.observe.sequence import write_sequence
 
     load_start = os.getloadavg()[0]  # other processes on a shared machine inflate every time
     w, h = DEFAULT_WIDTH, DEFAULT_HEIGHT

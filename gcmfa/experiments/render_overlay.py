@@ -3,7 +3,7 @@
 Used by the demo: ``run(out_dir)`` renders ``clip`` (``ACTION:CLIP`` or a registry clip id; by
 default the first test clip of ``walk``) with the default rig and a noise level, then draws the
 ground-truth body over the silhouettes of all cameras for a few frames. A tracker's estimate can
-be drawn later with :func:`gcmfa.tracking.overlay.save_sequence_overlay` (``estimate=``).
+be drawn later with :func:`gcmfa.tracking.observe.overlay.save_sequence_overlay` (``estimate=``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def run(
 
     Args:
       out_dir: folder for ``seq/`` (the sequence) and ``overlay.png``.
-      clip: ``ACTION:CLIP`` or a clip id of :mod:`gcmfa.tracking.datasets`.
+      clip: ``ACTION:CLIP`` or a clip id of :mod:`gcmfa.tracking.mocap.datasets`.
       frames: (start, stop) frames of the clip at 60 Hz.
       noise: noise level (``none``, ``light``, ``realistic``, ``heavy``).
       seed: noise seed.
@@ -32,9 +32,9 @@ def run(
     import numpy as np
 
     from gcmfa.commands.render import resolve_clip
-    from gcmfa.tracking import datasets
-    from gcmfa.tracking.overlay import save_sequence_overlay
-    from gcmfa.tracking.render import render_sequence
+    from gcmfa.tracking.mocap import datasets
+    from gcmfa.tracking.observe.overlay import save_sequence_overlay
+    from gcmfa.tracking.observe.render import render_sequence
 
     out_dir = Path(out_dir)
     clip_id = resolve_clip(clip)

@@ -1,7 +1,7 @@
 """Table 6 (3D tracking error of the MHT against the APF and the GPLVM-PF), Table 5 (S and d per
 action), Fig. 4 (error against frame) and overlays like Figs. 5-9, in one run.
 
-For each action of the dataset registry (:mod:`gcmfa.tracking.datasets`; the stand-in clips are
+For each action of the dataset registry (:mod:`gcmfa.tracking.mocap.datasets`; the stand-in clips are
 named in the tables):
 
 1. fit the VBGCMFA on the action's training split with model selection
@@ -11,7 +11,7 @@ named in the tables):
    poses) from the same training clips; both are written to ``models/<action>.npz`` and
    ``models/<action>.tracking.npz``;
 2. render the first frames of one held-out test clip as 3-camera silhouettes with realistic
-   background-subtraction noise (:func:`gcmfa.tracking.render.render_sequence`). The clip is the
+   background-subtraction noise (:func:`gcmfa.tracking.observe.render.render_sequence`). The clip is the
    first test clip of a *training subject* where the registry has one (HumanEva's protocol, which
    the paper follows: the same subjects, other trials; walk 07_11, jog 09_11, box 02_05[1300:]);
    where the registry tests only another subject (throw_catch and gesture: HDM05 actor tr) a
@@ -84,8 +84,8 @@ def action_settings(action: str, settings: dict) -> dict:
 def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
     from gcmfa.inference.io import save_model
     from gcmfa.inference.selection import fit_vbgcmfa
-    from gcmfa.tracking.datasets import load_action
-    from gcmfa.tracking.filtering import save_tracking_prior, tracking_prior_from_clips
+    from gcmfa.tracking.filters.base import save_tracking_prior, tracking_prior_from_clips
+    from gcmfa.tracking.mocap.datasets import load_action
 
     train = load_action(action, "train")
     keep = [c for c, cid in enumerate(train.clip_ids) if cid not in held_out]
@@ -149,7 +149,7 @@ def choose_test_clip(action: str):
     Returns:
       ``(ClipSpec, protocol, held_out clip ids)``.
     """
-    from gcmfa.tracking.datasets import action_clips
+    from gcmfa.tracking.mocap.datasets import action_clips
 
     train = action_clips(action, "train")
     subjects = {c.subject for c in train}
@@ -175,8 +175,8 @@ def _render_test(
     start: int = 0,
     noise: str = "realistic",
 ) -> Path:
-    from gcmfa.tracking.datasets import load_clip
-    from gcmfa.tracking.render import render_sequence
+    from gcmfa.tracking.mocap.datasets import load_clip
+    from gcmfa.tracking.observe.render import render_sequence
 
     m = load_clip(clip.clip_id)
     take = slice(start, min(start + frames, m.pose.shape[0]))
@@ -221,12 +221,12 @@ def run_table6(
       trials: tracker runs per method with seeds ``seed, seed + 1, ...`` on the same model and
         rendered clip (the trackers are random; one run's mean moves by tens of mm on the hard
         clips, so the table reports the mean over trials and their range).
-      mht: :class:`~gcmfa.tracking.mht.MHTConfig` fields to override (an ablation, e.g.
+      mht: :class:`~gcmfa.tracking.filters.mht.MHTConfig` fields to override (an ablation, e.g.
         ``{"cluster_weight": 0.0}``); unknown names are refused before any work.
       body_variation: render the test clips from a body whose part radii differ from the
-        trackers' (:func:`~gcmfa.tracking.body.vary_body`); 0: the trackers' own capsules.
+        trackers' (:func:`~gcmfa.tracking.observe.body.vary_body`); 0: the trackers' own capsules.
       noise: the silhouette noise level of the test clips
-        (:data:`~gcmfa.tracking.silhouette_noise.NOISE_LEVELS`; the table's is ``realistic``).
+        (:data:`~gcmfa.tracking.observe.noise.NOISE_LEVELS`; the table's is ``realistic``).
 
     Returns:
       The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
@@ -234,12 +234,12 @@ def run_table6(
     """
     from gcmfa.atomic import atomic_file
     from gcmfa.errors import InputError
-    from gcmfa.tracking.body import check_body_variation
-    from gcmfa.tracking.datasets import ACTIONS, registry
     from gcmfa.tracking.evaluate import evaluate_result
-    from gcmfa.tracking.mht import MHTConfig
-    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
-    from gcmfa.tracking.silhouette_noise import noise_params
+    from gcmfa.tracking.filters.mht import MHTConfig
+    from gcmfa.tracking.mocap.datasets import ACTIONS, registry
+    from gcmfa.tracking.observe.body import check_body_variation
+    from gcmfa.tracking.observe.noise import noise_params
+    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
     from gcmfa.tracking.track import load_observations, track_sequence
 
     if int(trials) < 1:
@@ -378,8 +378,8 @@ def _overlay(path, seq, res, gt):
     import jax
     import jax.numpy as jnp
 
-    from gcmfa.tracking.kinematics import forward_kinematics
-    from gcmfa.tracking.overlay import save_sequence_overlay
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics
+    from gcmfa.tracking.observe.overlay import save_sequence_overlay
     from gcmfa.tracking.track import sequence_skeleton
 
     skel = sequence_skeleton(gt)

@@ -7,7 +7,7 @@ measure
 
 * the *round trip* of its true poses, f_g->x(f_x->g(pose)) (Eqs. 6-7), in mm over the 15 markers
   with the true root: how well the model covers the clip, a floor for any latent-space tracker;
-* the MHT error (default :class:`~gcmfa.tracking.mht.MHTConfig`, started from the true state as
+* the MHT error (default :class:`~gcmfa.tracking.filters.mht.MHTConfig`, started from the true state as
   in Table 6), mean over ``trials`` tracker seeds, and seconds per frame.
 
 The capacity with the lower MHT error is ``chosen``; ``table6.CAPACITY`` holds the choices.
@@ -63,9 +63,9 @@ def run_validation(
         choose_test_clip,
         summarise_trials,
     )
-    from gcmfa.tracking.datasets import all_clips
     from gcmfa.tracking.evaluate import evaluate_result
-    from gcmfa.tracking.sequence import open_sequence, read_groundtruth
+    from gcmfa.tracking.mocap.datasets import all_clips
+    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
     from gcmfa.tracking.track import load_observations, sequence_skeleton, track_sequence
 
     acts = tuple(actions or VALIDATION_CLIPS)

@@ -88,7 +88,7 @@ def perturb(joints, scale, rng, translation_mm=60.0) -> np.ndarray:
 
 def scaled_rig(scale=0.5):
     """The default rig at a reduced image size (same views): (names, cameras, width, height)."""
-    from gcmfa.tracking import camera as cm
+    from gcmfa.tracking.observe import camera as cm
 
     w, h = int(cm.DEFAULT_WIDTH * scale), int(cm.DEFAULT_HEIGHT * scale)
     names, cams = cm.default_rig(w, h)

@@ -6,8 +6,8 @@ import jax
 import numpy as np
 from toy_tracking import toy_log_lik, toy_problem
 
-from gcmfa.tracking.apf import AnnealedParticleFilter, APFConfig
-from gcmfa.tracking.filtering import run_tracker
+from gcmfa.tracking.filters.apf import AnnealedParticleFilter, APFConfig
+from gcmfa.tracking.filters.base import run_tracker
 
 CFG = replace(APFConfig(), num_particles=200, num_layers=4)
 

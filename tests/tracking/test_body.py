@@ -7,7 +7,7 @@ import pytest
 from observe_helpers import JOINT_NAMES, SEGMENTS, standing_joints
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import body as bm
+from gcmfa.tracking.observe import body as bm
 
 
 @pytest.fixture(scope="module")

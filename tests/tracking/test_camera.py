@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import camera as cm
+from gcmfa.tracking.observe import camera as cm
 
 jax.config.update("jax_enable_x64", True)
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from gcmfa.cli import main
-from gcmfa.tracking import datasets
-from gcmfa.tracking.skeleton import MARKER_NAMES, POSE_DIM, POSE_DIM_HEADING
+from gcmfa.tracking.mocap import datasets
+from gcmfa.tracking.mocap.skeleton import MARKER_NAMES, POSE_DIM, POSE_DIM_HEADING
 
 ROOT = datasets.data_root()
 MB = ROOT / "cmu_bvh_mb_subject143/143_01.bvh"

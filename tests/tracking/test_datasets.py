@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import datasets
-from gcmfa.tracking.skeleton import POSE_DIM
+from gcmfa.tracking.mocap import datasets
+from gcmfa.tracking.mocap.skeleton import POSE_DIM
 
 
 def _ids(action, split):

@@ -3,7 +3,7 @@
 import jax
 import numpy as np
 
-from gcmfa.tracking.gplvm import decode, fit_gplvm, fit_or_load_gplvm, load_gplvm
+from gcmfa.tracking.filters.gplvm import decode, fit_gplvm, fit_or_load_gplvm, load_gplvm
 
 
 def _data(n=60, seed=0):
@@ -40,8 +40,8 @@ def test_gplvm_cache_round_trip_and_refit(tmp_path):
 def test_gplvm_pf_tracks_toy():
     from toy_tracking import toy_log_lik, toy_problem
 
-    from gcmfa.tracking.filtering import run_tracker
-    from gcmfa.tracking.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
+    from gcmfa.tracking.filters.base import run_tracker
+    from gcmfa.tracking.filters.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
 
     params, prior, obs, start, (pose, _, pelvis) = toy_problem(30)
     model = fit_gplvm(prior.poses, 2, max_iter=60)

@@ -9,9 +9,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from gcmfa.tracking import kinematics as K  # noqa: E402
-from gcmfa.tracking import poses  # noqa: E402
-from gcmfa.tracking import skeleton as S  # noqa: E402
+from gcmfa.tracking.mocap import kinematics as K  # noqa: E402
+from gcmfa.tracking.mocap import poses  # noqa: E402
+from gcmfa.tracking.mocap import skeleton as S  # noqa: E402
 
 
 def _random_rotvecs(rng, n, max_angle=np.pi - 1e-3):

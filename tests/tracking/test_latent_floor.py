@@ -19,8 +19,8 @@ from gcmfa.experiments.latent_floor import (
 from gcmfa.inference.io import FittedModel, save_model
 from gcmfa.inference.mappings import latent_to_data
 from gcmfa.models.types import GCMFAParams
-from gcmfa.tracking.poses import POSE_DIM
-from gcmfa.tracking.skeleton import default_skeleton
+from gcmfa.tracking.mocap.poses import POSE_DIM
+from gcmfa.tracking.mocap.skeleton import default_skeleton
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -9,11 +9,11 @@ from observe_helpers import JOINT_NAMES, SEGMENTS, perturb, scaled_rig, standing
 from scipy.stats import spearmanr
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import body as bm
-from gcmfa.tracking import likelihood as lk
-from gcmfa.tracking import observations as ob
-from gcmfa.tracking import render
-from gcmfa.tracking import silhouette_noise as sn
+from gcmfa.tracking.observe import body as bm
+from gcmfa.tracking.observe import likelihood as lk
+from gcmfa.tracking.observe import noise as sn
+from gcmfa.tracking.observe import observations as ob
+from gcmfa.tracking.observe import render
 
 FEET = [JOINT_NAMES.index(n) for n in ("r_ankle", "r_toe", "l_ankle", "l_toe")]
 
@@ -142,8 +142,8 @@ def test_invalid_camera_is_ignored(clean):
 
 def test_log_likelihood_fn_over_poses():
     """make_log_likelihood_fn: poses -> FK -> cost, one call; the true pose scores best."""
-    from gcmfa.tracking import skeleton as sk
-    from gcmfa.tracking.kinematics import forward_kinematics
+    from gcmfa.tracking.mocap import skeleton as sk
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics
 
     names, cams, w, h = scaled_rig(0.5)
     skel = sk.default_skeleton()
@@ -210,8 +210,8 @@ def test_full_size_real_clip_truth_ranks_best(tmp_path):
     ground-truth pose ranks in the best 3% of 500 pose-space perturbations on every frame."""
 
     from gcmfa.cli import main
-    from gcmfa.tracking import sequence as sq
-    from gcmfa.tracking.datasets import data_root
+    from gcmfa.tracking.mocap.datasets import data_root
+    from gcmfa.tracking.observe import sequence as sq
     from gcmfa.tracking.track import sequence_skeleton
 
     clip = "cmu_bvh_daz_subset/07/07_11.bvh"

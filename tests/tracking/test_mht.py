@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from toy_tracking import toy_log_lik, toy_problem
 
-from gcmfa.tracking.filtering import run_tracker
-from gcmfa.tracking.mht import MHTConfig, MultipleHypothesisTracker
+from gcmfa.tracking.filters.base import run_tracker
+from gcmfa.tracking.filters.mht import MHTConfig, MultipleHypothesisTracker
 
 CFG = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
 
@@ -91,7 +91,7 @@ def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
     from tracker_fixtures import walk_model, walk_prior
 
     from gcmfa.tracking.evaluate import evaluate_result
-    from gcmfa.tracking.sequence import read_groundtruth
+    from gcmfa.tracking.observe.sequence import read_groundtruth
     from gcmfa.tracking.track import track_sequence
 
     cfg = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
@@ -114,8 +114,8 @@ def test_latent_motion_spread_is_the_training_step_per_frame():
     from gcmfa.inference.mappings import latent_to_data
     from gcmfa.models.synthetic import random_params
     from gcmfa.models.types import GCMFAConfig
-    from gcmfa.tracking.filtering import TrackingPrior
-    from gcmfa.tracking.mht import fit_latent_motion
+    from gcmfa.tracking.filters.base import TrackingPrior
+    from gcmfa.tracking.filters.mht import fit_latent_motion
 
     p = random_params(jax.random.PRNGKey(0), GCMFAConfig(1, 2, 8), dtype=jnp.float64)
     p = p._replace(noise_variances=jnp.full((8,), 1e-8), latent_variances=jnp.full((1, 2), 4.0))
@@ -145,7 +145,7 @@ def test_cluster_pieces_recover_a_lost_mode():
     # likelihood is local. The cluster pieces (Sect. 6.2: the clusters reused as modes) re-seed
     # the search from kappa_s and the tracker recovers at once.
     from gcmfa.inference.mappings import latent_to_data
-    from gcmfa.tracking.filtering import TrackEstimate
+    from gcmfa.tracking.filters.base import TrackEstimate
 
     params, prior, obs, start, (pose, _, _) = toy_problem(20)
     wrong = np.asarray(latent_to_data(params, jnp.asarray([-1.5, 0.0])))

@@ -9,9 +9,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from gcmfa.errors import InputError  # noqa: E402
-from gcmfa.tracking import asfamc, bvh, datasets, poses  # noqa: E402
-from gcmfa.tracking import kinematics as K  # noqa: E402
-from gcmfa.tracking import skeleton as S  # noqa: E402
+from gcmfa.tracking.mocap import asfamc, bvh, datasets, poses  # noqa: E402
+from gcmfa.tracking.mocap import kinematics as K  # noqa: E402
+from gcmfa.tracking.mocap import skeleton as S  # noqa: E402
 
 ROOT = datasets.data_root()
 # one short clip per source format (native rate, so every source frame is checked)

@@ -7,10 +7,10 @@ import pytest
 from observe_helpers import JOINT_NAMES, SEGMENTS, scaled_rig, standing_joints
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import body as bm
-from gcmfa.tracking import render
-from gcmfa.tracking import silhouette_noise as sn
-from gcmfa.tracking.camera import project_all
+from gcmfa.tracking.observe import body as bm
+from gcmfa.tracking.observe import noise as sn
+from gcmfa.tracking.observe import render
+from gcmfa.tracking.observe.camera import project_all
 
 FEET = [JOINT_NAMES.index(n) for n in ("r_ankle", "r_toe", "l_ankle", "l_toe")]
 

@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from gcmfa.cli import main
-from gcmfa.tracking import camera as cm
-from gcmfa.tracking import observations as ob
-from gcmfa.tracking import sequence as sq
+from gcmfa.tracking.observe import camera as cm
+from gcmfa.tracking.observe import observations as ob
+from gcmfa.tracking.observe import sequence as sq
 
 REPO = Path(__file__).resolve().parents[2]
 CLIP = "cmu_bvh_daz_subset/07/07_11.bvh"
 
 
 def _data_root() -> Path:
-    from gcmfa.tracking.datasets import data_root
+    from gcmfa.tracking.mocap.datasets import data_root
 
     root = data_root()
     assert (root / CLIP).exists(), f"mocap clip {CLIP} missing under {root}"
@@ -131,7 +131,7 @@ def test_registry_clip(tmp_path, capsys, monkeypatch):
 
 
 def test_overlay_png(clean_seq, tmp_path):
-    from gcmfa.tracking.overlay import save_sequence_overlay
+    from gcmfa.tracking.observe.overlay import save_sequence_overlay
 
     gt = sq.read_groundtruth(clean_seq)
     path = save_sequence_overlay(

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gcmfa.tracking import resampling
+from gcmfa.tracking.filters import resampling
 
 jax.config.update("jax_enable_x64", True)
 

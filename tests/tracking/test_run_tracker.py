@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.filtering import TrackEstimate, run_tracker
+from gcmfa.tracking.filters.base import TrackEstimate, run_tracker
 
 
 class _Recorder:

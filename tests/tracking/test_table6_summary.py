@@ -54,7 +54,7 @@ def test_trials_must_be_positive(tmp_path):
 @pytest.mark.parametrize("action", ["walk", "gesture"])
 def test_table6_tracks_a_trial_of_a_training_subject(action):
     from gcmfa.experiments.table6 import choose_test_clip
-    from gcmfa.tracking.datasets import action_clips
+    from gcmfa.tracking.mocap.datasets import action_clips
 
     clip, protocol, held_out = choose_test_clip(action)
     train = action_clips(action, "train")
@@ -90,7 +90,7 @@ def test_unknown_noise_level_is_refused_before_any_work(tmp_path):
 
 def test_test_clip_is_rendered_at_the_requested_noise_level(tmp_path):
     from gcmfa.experiments.table6 import _render_test, choose_test_clip
-    from gcmfa.tracking.sequence import open_sequence
+    from gcmfa.tracking.observe.sequence import open_sequence
 
     clip = choose_test_clip("walk")[0]
     fg = {}

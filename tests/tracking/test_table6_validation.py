@@ -5,7 +5,7 @@ import pytest
 from gcmfa.errors import InputError
 from gcmfa.experiments.table6 import CAPACITIES, CAPACITY, choose_test_clip
 from gcmfa.experiments.table6_validation import VALIDATION_CLIPS, run_validation
-from gcmfa.tracking.datasets import action_clips
+from gcmfa.tracking.mocap.datasets import action_clips
 
 
 def test_validation_clips_are_not_the_table6_clips():

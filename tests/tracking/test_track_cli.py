@@ -14,7 +14,7 @@ from gcmfa.models.types import GCMFAParams
 def walk_setup(tmp_path_factory):
     from tracker_fixtures import render_small, walk_clips, walk_model, walk_prior
 
-    from gcmfa.tracking.filtering import save_tracking_prior
+    from gcmfa.tracking.filters.base import save_tracking_prior
 
     root = tmp_path_factory.mktemp("track")
     model = root / "walk.npz"

@@ -10,7 +10,7 @@ import numpy as np
 
 from gcmfa.inference.mappings import latent_to_data
 from gcmfa.models.types import GCMFAParams
-from gcmfa.tracking.filtering import TrackEstimate, tracking_prior_from_clips
+from gcmfa.tracking.filters.base import TrackEstimate, tracking_prior_from_clips
 
 
 class ToyObs(NamedTuple):

@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from gcmfa.models.types import GCMFAParams
-from gcmfa.tracking.datasets import data_root  # noqa: E402
+from gcmfa.tracking.mocap.datasets import data_root  # noqa: E402
 
 WALK = data_root() / "cmu_bvh_daz_subset" / "07"
 
 
 @functools.cache
 def walk_clips(indices=(1, 2, 3)):
-    from gcmfa.tracking.poses import load_file
+    from gcmfa.tracking.mocap.poses import load_file
 
     return tuple(load_file(WALK / f"07_{i:02d}.bvh") for i in indices)
 
@@ -64,7 +64,7 @@ def walk_model():
 
 @functools.cache
 def walk_prior():
-    from gcmfa.tracking.filtering import tracking_prior_from_clips
+    from gcmfa.tracking.filters.base import tracking_prior_from_clips
 
     clips = walk_clips()
     return tracking_prior_from_clips(
@@ -74,8 +74,8 @@ def walk_prior():
 
 def render_small(out, clip, num_frames=10, noise="none", width=200, height=150, seed=0):
     """Render the first frames of a clip into a small 3-camera sequence."""
-    from gcmfa.tracking.camera import default_rig
-    from gcmfa.tracking.render import render_sequence
+    from gcmfa.tracking.observe.camera import default_rig
+    from gcmfa.tracking.observe.render import render_sequence
 
     names, cams = default_rig()
     scale = np.array([width / 640.0, height / 480.0])

@@ -10,7 +10,7 @@ particles) under one ``lax.scan``:
    poses are clipped to the training range widened by 10 % (Deutscher's joint limits);
 2. weight: ``w ∝ p(z | X)^{beta_l}`` with ``beta_l`` chosen by bisection so that the particle
    survival rate ``(sum w)^2 / (N sum w^2)`` equals alpha = 0.5
-   (:func:`gcmfa.tracking.resampling.annealing_exponent`);
+   (:func:`gcmfa.tracking.filters.resampling.annealing_exponent`);
 3. resample (systematic by default).
 
 The estimate of a frame is the weighted mean of the last layer's particles (circular mean for the
@@ -38,15 +38,19 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from gcmfa.tracking.dynamics import as_jax, predict
-from gcmfa.tracking.filtering import (
+from gcmfa.tracking.filters.base import (
     LogLikFn,
     TrackEstimate,
     TrackingPrior,
     circular_mean,
     triangulate_silhouettes,
 )
-from gcmfa.tracking.resampling import annealing_exponent, get_resampler, normalize_log_weights
+from gcmfa.tracking.filters.dynamics import as_jax, predict
+from gcmfa.tracking.filters.resampling import (
+    annealing_exponent,
+    get_resampler,
+    normalize_log_weights,
+)
 
 
 @dataclass(frozen=True)
@@ -125,7 +129,7 @@ class AnnealedParticleFilter:
 
     Args:
       log_lik: ``f(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)``.
-      prior: the :class:`~gcmfa.tracking.filtering.TrackingPrior` learned from training mocap.
+      prior: the :class:`~gcmfa.tracking.filters.base.TrackingPrior` learned from training mocap.
       cameras: stacked cameras (for the silhouette-centre initialisation).
       config: :class:`APFConfig`.
     """

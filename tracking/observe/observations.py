@@ -2,7 +2,7 @@
 
 A tracker calls :func:`preprocess_masks` (masks in memory) or :func:`load_frame` (PNGs of a
 sequence) once per frame; the result, a :class:`FrameObservation` of arrays stacked over
-cameras, is what :mod:`gcmfa.tracking.likelihood` consumes for every hypothesis.
+cameras, is what :mod:`gcmfa.tracking.observe.likelihood` consumes for every hypothesis.
 
 Per camera it holds:
 
@@ -190,7 +190,7 @@ def load_frame(
     """Read and preprocess the silhouettes of one frame of a sequence.
 
     Args:
-      seq: a :class:`gcmfa.tracking.sequence.Sequence` or a sequence folder.
+      seq: a :class:`gcmfa.tracking.observe.sequence.Sequence` or a sequence folder.
       frame: the frame index (PNG ``%06d``).
       num_samples, contour_fraction, on_bad: as :func:`preprocess_masks`.
       seed: silhouette samples are drawn from ``default_rng((seed, frame))`` (reproducible).
@@ -198,7 +198,7 @@ def load_frame(
     Returns:
       A :class:`FrameObservation`, or ``None`` if no camera of this frame is usable.
     """
-    from gcmfa.tracking.sequence import Sequence, open_sequence, silhouette_path
+    from gcmfa.tracking.observe.sequence import Sequence, open_sequence, silhouette_path
 
     if not isinstance(seq, Sequence):
         seq = open_sequence(seq)

@@ -6,7 +6,7 @@ a likelihood threshold, then connected components of at least ``min_area = 10`` 
 :func:`corrupt_silhouettes` applies them, in this order, to each camera's mask:
 
 1. **shadow**: a flat dark region on the floor under the feet is classified foreground
-   (the polygon comes from :func:`gcmfa.tracking.render.shadow_outlines`);
+   (the polygon comes from :func:`gcmfa.tracking.observe.render.shadow_outlines`);
 2. **ragged edges**: the boundary moves in and out by a spatially correlated random amount
    (threshold of the signed distance plus a smoothed random field);
 3. **missing parts**: a disc of the body whose colour matches the background disappears

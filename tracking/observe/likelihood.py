@@ -2,7 +2,7 @@
 
 The paper scores a hypothesis by "the chamfer matching cost between the projected model and the
 image silhouettes", taken as proportional to the negative log-likelihood (Sect. 6.2; Balan et al.
-2005). Here, for a hypothesis with posed capsules (:mod:`gcmfa.tracking.body`) and each camera c:
+2005). Here, for a hypothesis with posed capsules (:mod:`gcmfa.tracking.observe.body`) and each camera c:
 
 1. every capsule's end points are projected (full Bouguet model) and its end radii become pixel
    radii ``rho = f r / Z_c`` (f the mean focal length), giving a 2-D tapered capsule;
@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.tracking.body import BodyModel, BodyParts, body_parts
-from gcmfa.tracking.camera import Camera, project, to_camera_frame
+from gcmfa.tracking.observe.body import BodyModel, BodyParts, body_parts
+from gcmfa.tracking.observe.camera import Camera, project, to_camera_frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,9 +205,9 @@ def chamfer_cost(joints, obs, cameras: Camera, body: BodyModel, config=DEFAULT_C
 
     Args:
       joints: (H, J, 3) mm world.
-      obs: a :class:`gcmfa.tracking.observations.FrameObservation` (C cameras).
+      obs: a :class:`gcmfa.tracking.observe.observations.FrameObservation` (C cameras).
       cameras: stacked cameras (C, ...).
-      body: the :class:`~gcmfa.tracking.body.BodyModel`.
+      body: the :class:`~gcmfa.tracking.observe.body.BodyModel`.
       config: :class:`ChamferConfig` (static).
 
     Returns:
@@ -229,16 +229,16 @@ def make_log_likelihood_fn(
     """The function the trackers call: poses -> log-likelihoods, one jitted call per batch.
 
     Args:
-      skeleton: the subject's ``gcmfa.tracking.skeleton.Skeleton``.
+      skeleton: the subject's ``gcmfa.tracking.mocap.skeleton.Skeleton``.
       cameras: stacked cameras (C, ...).
-      body_params: the :class:`~gcmfa.tracking.body.BodyModel` of the subject.
+      body_params: the :class:`~gcmfa.tracking.observe.body.BodyModel` of the subject.
       temperature: T in ``-cost / T`` (the trackers may rescale further, e.g. APF's beta).
       config: :class:`ChamferConfig`.
 
     Returns:
       ``fn(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)`` log-likelihoods.
     """
-    from gcmfa.tracking.kinematics import forward_kinematics
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics
 
     body = BodyModel(*[np.asarray(f) for f in body_params])
 

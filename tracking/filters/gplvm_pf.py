@@ -6,14 +6,14 @@ constant-velocity dynamics as in the other trackers (Sect. 7: "the global transl
 separately by simple linear dynamics"), x diffuses with Gaussian noise whose standard deviation is
 the rms one-frame latent step of the training clips (consecutive training poses are ``stride``
 frames apart, so the step is divided by ``stride``) times ``noise_scale``, the pose is decoded by
-the GP mean (:func:`gcmfa.tracking.gplvm.decode`) and scored by the shared likelihood, and the
+the GP mean (:func:`gcmfa.tracking.filters.gplvm.decode`) and scored by the shared likelihood, and the
 particles are resampled. The weights are the likelihood ``p(z|X) = exp(log_lik / T)`` with the same
 temperature T as the MHT's Eq. 12 weights (a plain bootstrap filter, as Tian et al.'s); a
 survival-rate rule here (one annealing layer) would flatten a sharp likelihood and let the cloud
 drift (measured on the toy problem of the tests). The estimate is the weighted mean particle,
 decoded. Frame 0 (from the silhouettes) anneals with the survival-rate rule like the APF.
 
-It is implemented as the annealed particle filter of :mod:`gcmfa.tracking.apf` run in the latent
+It is implemented as the annealed particle filter of :mod:`gcmfa.tracking.filters.apf` run in the latent
 space with one layer per frame (frame 0 uses the same ``init_layers`` search as the APF, from
 latent points of the training poses).
 """
@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.tracking.apf import AnnealedParticleFilter, APFConfig
-from gcmfa.tracking.filtering import LogLikFn, TrackEstimate, TrackingPrior
-from gcmfa.tracking.gplvm import GPLVM, decode
+from gcmfa.tracking.filters.apf import AnnealedParticleFilter, APFConfig
+from gcmfa.tracking.filters.base import LogLikFn, TrackEstimate, TrackingPrior
+from gcmfa.tracking.filters.gplvm import GPLVM, decode
 
 
 @dataclass(frozen=True)
@@ -69,8 +69,8 @@ class GPLVMParticleFilter:
 
     Args:
       log_lik: ``f(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)``.
-      model: the fitted :class:`~gcmfa.tracking.gplvm.GPLVM` (q = d).
-      prior: the :class:`~gcmfa.tracking.filtering.TrackingPrior` (root dynamics, clip ids of the
+      model: the fitted :class:`~gcmfa.tracking.filters.gplvm.GPLVM` (q = d).
+      prior: the :class:`~gcmfa.tracking.filters.base.TrackingPrior` (root dynamics, clip ids of the
         GPLVM's training points, which must be ``prior.poses[:N]``).
       cameras: stacked cameras (silhouette-centre initialisation).
       config: :class:`GPLVMPFConfig`.

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.kinematics import quaternion_to_matrix
+from gcmfa.tracking.mocap.kinematics import quaternion_to_matrix
 
 URDF_SCALE = 0.25
 # (name, parent, kind) in the order of the motion file; kind: q = quaternion (4), h = hinge (1)

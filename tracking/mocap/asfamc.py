@@ -8,7 +8,7 @@ AMC values per frame: ``M = Rz(rz) Ry(ry) Rx(rx)`` (degrees; absent dofs are 0);
 ``R_world(bone) = R_world(parent) C M C^T`` with ``R_world(root) = Rz Ry Rx`` of the root's
 RX RY RZ; a bone starts where its parent ends (root children start at the root position) and
 ends at ``start + R_world(bone) direction length``. The root ``order`` line gives the AMC column
-order of TX TY TZ RX RY RZ. Y is up; conversion to mm and Z-up is in :mod:`gcmfa.tracking.poses`.
+order of TX TY TZ RX RY RZ. Y is up; conversion to mm and Z-up is in :mod:`gcmfa.tracking.mocap.poses`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.bvh import axis_rotations
+from gcmfa.tracking.mocap.bvh import axis_rotations
 
 INCH_MM = 25.4
 

@@ -3,7 +3,7 @@
 ``forward_kinematics(pose, heading, pelvis, skeleton) -> joints (NUM_JOINTS, 3)`` (mm, world
 frame Z up) is the one function the mocap pipeline, the body model and the trackers share. It is
 pure and jit/vmap-able; the loop over the 15 bodies is unrolled at trace time (no loop over
-frames). The pose layout is documented in :mod:`gcmfa.tracking.skeleton`.
+frames). The pose layout is documented in :mod:`gcmfa.tracking.mocap.skeleton`.
 
 Exponential maps (Grassia 1998): ``exp_map_to_matrix`` is Rodrigues' formula with Taylor
 expansions near 0 (safe values and gradients); ``matrix_to_exp_map`` is the log map with
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.tracking.skeleton import (
+from gcmfa.tracking.mocap.skeleton import (
     BODY_DOF,
     BODY_PARENTS,
     JOINT_BODY,
@@ -315,7 +315,7 @@ def forward_kinematics(
 
     Args:
       pose: (POSE_DIM,) pose vector (``POSE_DIM_HEADING`` if ``heading_in_pose``), layout in
-        :mod:`gcmfa.tracking.skeleton`.
+        :mod:`gcmfa.tracking.mocap.skeleton`.
       heading: () yaw of the pelvis about world Z (radians).
       pelvis: (3,) pelvis position (mm, world frame, Z up).
       skeleton: the subject's :class:`Skeleton` (mm).

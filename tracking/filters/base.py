@@ -10,7 +10,7 @@ A tracker (MHT, APF, GPLVM-PF) is an object with two methods,
 
 each backed by one jitted call per frame over all its particles / modes / hypotheses. They all
 score hypotheses with the same likelihood, ``log_lik(pose (H, D), heading (H,), pelvis (H, 3),
-obs) -> (H,)`` (:func:`gcmfa.tracking.likelihood.make_log_likelihood_fn`).
+obs) -> (H,)`` (:func:`gcmfa.tracking.observe.likelihood.make_log_likelihood_fn`).
 
 :class:`TrackingPrior` is what the trackers learn from the training mocap besides the GCMFA: root
 dynamics (Sect. 7), the per-frame pose change (APF diffusion), pose bounds (APF joint limits) and
@@ -33,7 +33,7 @@ from jax import Array
 
 from gcmfa.atomic import atomic_file
 from gcmfa.errors import InputError
-from gcmfa.tracking.dynamics import (
+from gcmfa.tracking.filters.dynamics import (
     DampedVelocity,
     RootDynamics,
     default_root_dynamics,
@@ -60,7 +60,7 @@ class TrackingPrior(NamedTuple):
     """What the trackers learn from training mocap (NumPy arrays).
 
     Attributes:
-      root: :class:`~gcmfa.tracking.dynamics.RootDynamics` of pelvis and heading.
+      root: :class:`~gcmfa.tracking.filters.dynamics.RootDynamics` of pelvis and heading.
       pose_step_std: (D,) rms one-frame change of each pose coordinate.
       pose_low, pose_high: (D,) bounds of the training poses (widened by 10 % of the range).
       poses: (N, D) training poses (a subsample in temporal order), for initialisation and the
@@ -192,7 +192,7 @@ def triangulate_silhouettes(obs, cameras) -> np.ndarray:
     centroids of the valid cameras (least squares; lens distortion and skew are ignored).
 
     Args:
-      obs: a :class:`gcmfa.tracking.observations.FrameObservation` (samples (C, S, 2), valid (C,)).
+      obs: a :class:`gcmfa.tracking.observe.observations.FrameObservation` (samples (C, S, 2), valid (C,)).
       cameras: stacked cameras (C, ...).
 
     Returns:

@@ -5,14 +5,14 @@ axis, of radius ``radius_start`` and ``radius_end``. It is the truncated cone of
 al. (2000) with rounded ends; its projection is (to first order) a 2-D tapered capsule, which
 makes the render-free likelihood's "distance to the nearest projected limb" exact for the union of
 parts (``notes/tracking_anchors.md`` §3.4). The axis of part p runs between two joints of the
-skeleton (``gcmfa.tracking.skeleton.SEGMENTS``), shortened at either end by the fractions
+skeleton (``gcmfa.tracking.mocap.skeleton.SEGMENTS``), shortened at either end by the fractions
 ``trim_start`` / ``trim_end`` of its length, so that e.g. the head's sphere ends at the head top.
 
 Radii are fixed fractions of each segment's rest length (Sidenbladh's cylinders are sized from the
 subject's limb lengths the same way), looked up by the names of the segment's joints
 (:data:`RADIUS_FRACTIONS`). Everything here takes joint positions (..., J, 3) in mm, so it works
 with any forward kinematics; :func:`body_parts_from_pose` is the thin wrapper around
-``gcmfa.tracking.kinematics.forward_kinematics``.
+``gcmfa.tracking.mocap.kinematics.forward_kinematics``.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class BodyParts(NamedTuple):
 # (keyword of the end joint, keyword of the start joint or "", radius at start, radius at end,
 #  both as fractions of the segment length, and whether the end sphere stops at the end joint).
 # The first matching rule wins; keywords are matched case-insensitively against joint names
-# (those of gcmfa.tracking.skeleton: e.g. the pelvis part runs l_hip -> r_hip, the torso
+# (those of gcmfa.tracking.mocap.skeleton: e.g. the pelvis part runs l_hip -> r_hip, the torso
 # pelvis -> thorax, the head thorax -> head top). Typical adult values (mm) that these give for
 # the default skeleton: pelvis 95, torso 125 -> 115, neck/head 60 -> 95, upper arm 46 -> 36,
 # forearm 35 -> 26, thigh 80 -> 55, shin 51 -> 37, foot 38 -> 30.
@@ -170,17 +170,17 @@ def body_parts_from_pose(pose, heading, pelvis, skeleton, body: BodyModel) -> Bo
 
     Args:
       pose: (D,) pose vector; heading: () radians; pelvis: (3,) mm; skeleton: the subject's
-        ``gcmfa.tracking.skeleton.Skeleton``; body: the :class:`BodyModel`.
+        ``gcmfa.tracking.mocap.skeleton.Skeleton``; body: the :class:`BodyModel`.
     """
-    from gcmfa.tracking.kinematics import forward_kinematics
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics
 
     return body_parts(forward_kinematics(pose, heading, pelvis, skeleton), body)
 
 
 def body_from_skeleton(skeleton, radius_fractions=None) -> BodyModel:
-    """Size the capsules of :data:`gcmfa.tracking.skeleton.SEGMENTS` from a subject's skeleton."""
-    from gcmfa.tracking import skeleton as sk
-    from gcmfa.tracking.kinematics import rest_joints
+    """Size the capsules of :data:`gcmfa.tracking.mocap.skeleton.SEGMENTS` from a subject's skeleton."""
+    from gcmfa.tracking.mocap import skeleton as sk
+    from gcmfa.tracking.mocap.kinematics import rest_joints
 
     rest = np.asarray(rest_joints(skeleton), np.float64)
     return body_from_joints(rest, sk.SEGMENTS, sk.JOINT_NAMES, radius_fractions)

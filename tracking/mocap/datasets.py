@@ -1,8 +1,8 @@
 """The dataset registry: actions -> clips, with the train/test split of issue 2 item 7.
 
-Data root: ``<checkout>/data`` (``Path(__file__).resolve().parents[1] / "data"``), or the folder
+Data root: ``<checkout>/data`` (``Path(__file__).resolve().parents[2] / "data"``), or the folder
 named by the environment variable ``GCMFA_DATA``. Every clip is converted onto the shared
-skeleton (:mod:`gcmfa.tracking.poses`) and resampled to 60 Hz (every second frame of the 120 Hz
+skeleton (:mod:`gcmfa.tracking.mocap.poses`) and resampled to 60 Hz (every second frame of the 120 Hz
 clips; the 60 Hz CMU 143 clips as they are). Parsed clips are cached in memory.
 
 Splits (HumanEva trains and tests on the same subjects with different trials; we mirror that and
@@ -30,8 +30,8 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import asfamc, bvh, deepmimic, poses
-from gcmfa.tracking.skeleton import MARKER_NAMES, Skeleton
+from gcmfa.tracking.mocap import asfamc, bvh, deepmimic, poses
+from gcmfa.tracking.mocap.skeleton import MARKER_NAMES, Skeleton
 
 TARGET_FPS = 60.0
 HDM05_TRAIN_ACTORS = ("bd", "bk", "dg", "mm")
@@ -41,7 +41,7 @@ HDM05_TEST_ACTORS = ("tr",)
 def data_root() -> Path:
     """The data folder: ``$GCMFA_DATA`` or ``<checkout>/data``."""
     env = os.environ.get("GCMFA_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "data"
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "data"
 
 
 class ClipSpec(NamedTuple):
@@ -340,7 +340,7 @@ class ActionData(NamedTuple):
 
 
 def motions_to_data(motions, clip_ids, heading_in_pose: bool = False) -> ActionData:
-    """Concatenate :class:`~gcmfa.tracking.poses.Motion` objects into :class:`ActionData`."""
+    """Concatenate :class:`~gcmfa.tracking.mocap.poses.Motion` objects into :class:`ActionData`."""
     ps = []
     for m in motions:
         ps.append(poses.heading_into_pose(m.pose, m.heading) if heading_in_pose else m.pose)

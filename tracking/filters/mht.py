@@ -7,7 +7,7 @@ an ``active`` mask, so shapes never change). One frame, all in one jitted call:
 
 **Prediction** (Algorithm 2): each mode moves by a damped constant-velocity model,
 ``g' = g + a_g (g - g_prev)``, the root by the dynamics learned from the training mocap
-(:mod:`gcmfa.tracking.dynamics`, Sect. 7).
+(:mod:`gcmfa.tracking.filters.dynamics`, Sect. 7).
 
 **Likelihood computation**
 
@@ -83,14 +83,14 @@ from jax.scipy.special import logsumexp
 
 from gcmfa.inference.mappings import data_to_latent, latent_responsibilities, latent_to_data
 from gcmfa.models.types import GCMFAParams
-from gcmfa.tracking.dynamics import DampedVelocity, as_jax, fit_damped_velocity, predict
-from gcmfa.tracking.filtering import (
+from gcmfa.tracking.filters.base import (
     LogLikFn,
     TrackEstimate,
     TrackingPrior,
     triangulate_silhouettes,
     wrap_angle,
 )
+from gcmfa.tracking.filters.dynamics import DampedVelocity, as_jax, fit_damped_velocity, predict
 
 
 @dataclass(frozen=True)
@@ -244,7 +244,7 @@ class MultipleHypothesisTracker:
     Args:
       log_lik: ``f(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)``.
       params: the fitted GCMFA (S clusters, latent dimension d).
-      prior: the :class:`~gcmfa.tracking.filtering.TrackingPrior` (root dynamics; training poses
+      prior: the :class:`~gcmfa.tracking.filters.base.TrackingPrior` (root dynamics; training poses
         for the latent damping).
       cameras: stacked cameras (for the silhouette-centre initialisation).
       config: :class:`MHTConfig`.

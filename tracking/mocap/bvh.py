@@ -9,7 +9,7 @@ rotation channels in the order they are listed, ``R = R_first @ R_second @ R_thi
 ``R_world(child) = R_world(parent) @ R_local(child)`` and
 ``pos(child) = pos(parent) + R_world(parent) @ OFFSET(child)``; the root's position channels give
 its position directly. Units are the file's (cm for the Daz release, the CMU ASF unit for the
-MotionBuilder release); Y is up. Conversion to mm and Z-up happens in :mod:`gcmfa.tracking.poses`.
+MotionBuilder release); Y is up. Conversion to mm and Z-up happens in :mod:`gcmfa.tracking.mocap.poses`.
 """
 
 from __future__ import annotations

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from gcmfa.atomic import atomic_file
-from gcmfa.tracking.body import BodyModel
-from gcmfa.tracking.camera import Camera, project_all
-from gcmfa.tracking.render import outline_points
+from gcmfa.tracking.observe.body import BodyModel
+from gcmfa.tracking.observe.camera import Camera, project_all
+from gcmfa.tracking.observe.render import outline_points
 
 REFERENCE_COLOUR = "#1b9e4b"
 ESTIMATE_COLOUR = "#d62728"
@@ -46,7 +46,7 @@ def overlay_figure(
     Args:
       masks: (F, C, H, W) silhouettes (a ``None`` entry per camera frame is allowed in a list).
       cameras: stacked cameras (C, ...).
-      body: the capsule :class:`~gcmfa.tracking.body.BodyModel`.
+      body: the capsule :class:`~gcmfa.tracking.observe.body.BodyModel`.
       joints: (F, J, 3) reference poses (mm).
       estimate: optional (F, J, 3) second poses drawn in red.
       camera_names: C names; frame_labels: F labels (e.g. frame numbers).
@@ -130,7 +130,7 @@ def save_sequence_overlay(
 
     Args:
       path: the PNG to write (atomically).
-      seq: a :class:`gcmfa.tracking.sequence.Sequence` or its folder.
+      seq: a :class:`gcmfa.tracking.observe.sequence.Sequence` or its folder.
       frames: the frame indices to show (rows).
       estimate: optional (len(frames), J, 3) estimated joints for those frames.
       body: the capsule model (default: from the ground truth's skeleton).
@@ -141,8 +141,13 @@ def save_sequence_overlay(
     import matplotlib.pyplot as plt
 
     from gcmfa.errors import InputError
-    from gcmfa.tracking.observations import read_mask
-    from gcmfa.tracking.sequence import Sequence, open_sequence, read_groundtruth, silhouette_path
+    from gcmfa.tracking.observe.observations import read_mask
+    from gcmfa.tracking.observe.sequence import (
+        Sequence,
+        open_sequence,
+        read_groundtruth,
+        silhouette_path,
+    )
 
     if not isinstance(seq, Sequence):
         seq = open_sequence(seq)
@@ -153,8 +158,8 @@ def save_sequence_overlay(
     if any(f < 0 or f >= seq.num_frames for f in frames):
         raise InputError(f"frames: out of range 0..{seq.num_frames - 1}")
     if body is None:
-        from gcmfa.tracking.body import body_from_skeleton
-        from gcmfa.tracking.skeleton import make_skeleton
+        from gcmfa.tracking.mocap.skeleton import make_skeleton
+        from gcmfa.tracking.observe.body import body_from_skeleton
 
         skel = make_skeleton(
             gt["skeleton_body_offsets"], gt["skeleton_hinge_axes"], gt["skeleton_point_offsets"]

@@ -12,7 +12,7 @@
 ``gcmfa render`` writes it; ``gcmfa track`` and ``gcmfa evaluate`` read it. A user with real
 HumanEva data converts to it (``groundtruth.npz`` is optional for tracking). A missing PNG is a
 missing (dropped) frame of that camera; readers cope with it
-(:func:`gcmfa.tracking.observations.load_frame`).
+(:func:`gcmfa.tracking.observe.observations.load_frame`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,13 @@ import numpy as np
 
 from gcmfa.atomic import atomic_dir
 from gcmfa.errors import InputError
-from gcmfa.tracking.camera import Camera, read_cal, stack_cameras, unstack_cameras, write_cal
+from gcmfa.tracking.observe.camera import (
+    Camera,
+    read_cal,
+    stack_cameras,
+    unstack_cameras,
+    write_cal,
+)
 
 FORMAT = "gcmfa-silhouette-sequence"
 FORMAT_VERSION = 1
@@ -42,7 +48,7 @@ class Sequence(NamedTuple):
       root: the folder.
       meta: the parsed ``meta.json``.
       camera_names: C names, e.g. ["C1", "C2", "C3"].
-      cameras: stacked :class:`~gcmfa.tracking.camera.Camera` (C, ...).
+      cameras: stacked :class:`~gcmfa.tracking.observe.camera.Camera` (C, ...).
       width, height: image size in pixels.
       fps: frame rate.
       num_frames: T.

@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.tracking.body import BodyModel, BodyParts, body_parts
-from gcmfa.tracking.camera import Camera, project
+from gcmfa.tracking.observe.body import BodyModel, BodyParts, body_parts
+from gcmfa.tracking.observe.camera import Camera, project
 
 #: Fractional bits of the polygon vertices passed to ``cv2.fillConvexPoly`` (1/16 pixel).
 SHIFT = 4
@@ -118,8 +118,8 @@ def render_silhouettes(
 
     Args:
       joints: (J, 3) one pose or (T, J, 3) several, mm world.
-      body: the :class:`~gcmfa.tracking.body.BodyModel`.
-      cameras: stacked :class:`~gcmfa.tracking.camera.Camera` (C, ...).
+      body: the :class:`~gcmfa.tracking.observe.body.BodyModel`.
+      cameras: stacked :class:`~gcmfa.tracking.observe.camera.Camera` (C, ...).
       width, height: image size in pixels.
 
     Returns:
@@ -203,7 +203,7 @@ def render_sequence(
     first_frame: int = 0,
     progress: bool = False,
 ) -> dict:
-    """Render a clip into the sequence layout of :mod:`gcmfa.tracking.sequence`.
+    """Render a clip into the sequence layout of :mod:`gcmfa.tracking.observe.sequence`.
 
     Poses the capsule body of ``skeleton`` with the shared forward kinematics, renders the exact
     silhouettes in every camera, corrupts them with the noise level (seeded per frame:
@@ -217,10 +217,10 @@ def render_sequence(
       skeleton: the subject's ``Skeleton``.
       camera_names, cameras: names and stacked cameras (default: :func:`default_rig`).
       width, height, fps: image size and frame rate.
-      noise: a level name or :class:`~gcmfa.tracking.silhouette_noise.NoiseParams`.
+      noise: a level name or :class:`~gcmfa.tracking.observe.noise.NoiseParams`.
       seed: noise seed.
       body_variation: sd of the log scale of each part's radii in the *rendered* body
-        (:func:`~gcmfa.tracking.body.vary_body`; drawn from ``default_rng((seed, 2**31 - 1))``);
+        (:func:`~gcmfa.tracking.observe.body.vary_body`; drawn from ``default_rng((seed, 2**31 - 1))``);
         0: the silhouettes are those of the trackers' own capsules. The rendered radii are in
         ``meta.json``.
       source: recorded in ``meta.json``.
@@ -238,12 +238,12 @@ def render_sequence(
 
     from tqdm import tqdm
 
-    from gcmfa.tracking import skeleton as sk
-    from gcmfa.tracking.body import body_from_skeleton, vary_body
-    from gcmfa.tracking.camera import default_rig
-    from gcmfa.tracking.kinematics import forward_kinematics, markers_from_joints
-    from gcmfa.tracking.sequence import write_sequence
-    from gcmfa.tracking.silhouette_noise import corrupt_silhouettes, noise_params
+    from gcmfa.tracking.mocap import skeleton as sk
+    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
+    from gcmfa.tracking.observe.body import body_from_skeleton, vary_body
+    from gcmfa.tracking.observe.camera import default_rig
+    from gcmfa.tracking.observe.noise import corrupt_silhouettes, noise_params
+    from gcmfa.tracking.observe.sequence import write_sequence
 
     params = noise_params(noise)
     if cameras is None:

@@ -16,7 +16,7 @@ head), and the distances between the pelvis, thorax and shoulders change by 10-6
 (measured on the shipped clips), which no single rigid torso can reproduce. Keeping the chain
 makes our forward kinematics reproduce every source's marker positions exactly (see
 ``tests/tracking/test_mocap_readers.py``). Sources with shorter chains (Daz: 2 links,
-DeepMimic: 1) split a rotation evenly over zero-length links (see :mod:`gcmfa.tracking.poses`).
+DeepMimic: 1) split a rotation evenly over zero-length links (see :mod:`gcmfa.tracking.mocap.poses`).
 Feet carry no degree of freedom: they are rigid with the shin in the rest-pose ankle angle (no
 HumanEva marker depends on them).
 
@@ -261,7 +261,7 @@ def skeleton_to_numpy(skeleton: Skeleton) -> dict[str, np.ndarray]:
 
 def bone_lengths(skeleton: Skeleton) -> dict[str, float]:
     """Rest-pose lengths (mm) of the drawn segments, from the skeleton's rest pose."""
-    from gcmfa.tracking.kinematics import rest_joints
+    from gcmfa.tracking.mocap.kinematics import rest_joints
 
     j = np.asarray(rest_joints(skeleton))
     return {
@@ -272,7 +272,7 @@ def bone_lengths(skeleton: Skeleton) -> dict[str, float]:
 
 # An average adult (mm): the mean of the five HDM05 actors' ASF skeletons mapped onto this tree
 # (rest pose = the ASF rest pose: T-pose, legs 20 degrees apart; facing +X, left towards +Y,
-# Z up; standing height about 1.68 m). Regenerate with ``gcmfa.tracking.datasets`` (mean of
+# Z up; standing height about 1.68 m). Regenerate with ``gcmfa.tracking.mocap.datasets`` (mean of
 # ``load_clip(...).skeleton`` over one clip per actor).
 _DEFAULT_BODY_OFFSETS = (
     (0.0, 0.0, 0.0),  # pelvis (unused: the pelvis position is an FK argument)

@@ -2,9 +2,9 @@
 
 Every source is first reduced to a *rig*: named world positions (mm) and world rotations in our
 axes (``(x, y, z)_ours = (z, x, y)_source``, Z up) for every frame and for the source's rest pose,
-plus a mapping onto the shared tree (:mod:`gcmfa.tracking.skeleton`). :func:`rig_to_motion` then
+plus a mapping onto the shared tree (:mod:`gcmfa.tracking.mocap.skeleton`). :func:`rig_to_motion` then
 
-* takes the per-subject :class:`~gcmfa.tracking.skeleton.Skeleton` from the rest pose,
+* takes the per-subject :class:`~gcmfa.tracking.mocap.skeleton.Skeleton` from the rest pose,
 * splits the root rotation into heading (yaw about Z) and tilt (swing),
 * maps the spine and neck chains link by link (a source with fewer links splits a rotation
   evenly over zero-length links: ``r/2, r/2`` or ``r/3, r/3, r/3``, whose product is exact),
@@ -29,8 +29,8 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking import asfamc, bvh, deepmimic
-from gcmfa.tracking.kinematics import (
+from gcmfa.tracking.mocap import asfamc, bvh, deepmimic
+from gcmfa.tracking.mocap.kinematics import (
     exp_map_continuity,
     exp_map_to_matrix_np,
     matrix_to_exp_map,
@@ -38,7 +38,7 @@ from gcmfa.tracking.kinematics import (
     rotation_z_np,
     swing_twist_z,
 )
-from gcmfa.tracking.skeleton import (
+from gcmfa.tracking.mocap.skeleton import (
     JOINT_NAMES,
     MARKER_NAMES,
     NUM_BODIES,
