@@ -20,35 +20,37 @@ import json
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gcmfa.atomic import atomic_file
+from gcmfa.experiments.scurve import make_data
+from gcmfa.inference import cavi, cavi_driver
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.selection import VBGCMFA_SEARCH
+from gcmfa.models.priors import default_prior
+from gcmfa.models.synthetic import random_params, sample_gcmfa
+from gcmfa.models.types import GCMFAConfig
+from gcmfa.tracking.mocap import datasets
+
 
 def _mocap(n: int):
     try:
-        from gcmfa.tracking.mocap import datasets
-
         data = datasets.load_action("walk", "train")
         x = np.asarray(data.pose, np.float64)
         step = max(1, len(x) // n)
         return x[::step][:n], "gcmfa.tracking.mocap.datasets.load_action('walk', 'train')"
     except Exception as err:  # noqa: BLE001 - fall back to synthetic data and say so
-        from gcmfa.models.synthetic import random_params, sample_gcmfa
-        from gcmfa.models.types import GCMFAConfig
-
         p = random_params(jax.random.PRNGKey(0), GCMFAConfig(6, 3, 28), separation=2.0)
         x, _, _ = sample_gcmfa(jax.random.PRNGKey(1), p, n)
         return np.asarray(x, np.float64), f"synthetic 28-D GCMFA (mocap unavailable: {err})"
 
 
 def per_sweep(n: int, k: int, d: int = 5, dd: int = 28, sweeps: int = 10) -> dict:
-    from gcmfa.inference import cavi
-    from gcmfa.models.priors import default_prior
-    from gcmfa.models.types import GCMFAConfig
-
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.standard_normal((n, dd)), jnp.float32)
     config = GCMFAConfig(k, d, dd)
@@ -56,7 +58,7 @@ def per_sweep(n: int, k: int, d: int = 5, dd: int = 28, sweeps: int = 10) -> dic
     resp = jnp.asarray(rng.dirichlet(np.ones(k), n), jnp.float32)
     g = jnp.asarray(rng.standard_normal((n, d)), jnp.float32)
     t0 = time.perf_counter()
-    state = cavi.init_state(x, config, prior, resp, g)
+    state = cavi_driver.init_state(x, config, prior, resp, g)
     state, _ = cavi.cavi_step(state, x, prior, config)
     jax.block_until_ready(state.elbo)
     compile_s = time.perf_counter() - t0
@@ -80,11 +82,8 @@ def main(argv=None) -> int:
     p.add_argument("--skip-fits", action="store_true", help="only the per-sweep timings")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "fit_time.json"))
     args = p.parse_args(argv)
-    from gcmfa.atomic import atomic_file
-    from gcmfa.experiments.scurve import make_data
-    from gcmfa.inference.selection import fit_vbgcmfa
-
-    opts = dict(max_iter=150, tol=1e-5, max_failures=4) if args.short else {}
+    short = dict(max_iter=150, tol=1e-5, search=replace(VBGCMFA_SEARCH, max_failures=4))
+    opts = short if args.short else {}
     result = {
         "machine": platform.platform(),
         "devices": [str(dv) for dv in jax.devices()],
@@ -95,7 +94,7 @@ def main(argv=None) -> int:
     if not args.skip_fits:
         x, _, _ = make_data("roweis", 1200, 0.06, 0)
         t0 = time.perf_counter()
-        out = fit_vbgcmfa(x, max_components=16, max_latent_dim=3, init="lle", **opts)
+        out = fit_vbgcmfa(x, FitOptions(max_components=16, max_latent_dim=3, init="lle", **opts))
         result["fits"]["scurve"] = {
             "seconds": time.perf_counter() - t0,
             **{k: v for k, v in out.summary.items() if k != "elbo_trace"},
@@ -103,7 +102,7 @@ def main(argv=None) -> int:
         print("scurve", result["fits"]["scurve"], file=sys.stderr, flush=True)
         xm, source = _mocap(3000)
         t0 = time.perf_counter()
-        out = fit_vbgcmfa(xm, max_components=20, max_latent_dim=8, init="pca", **opts)
+        out = fit_vbgcmfa(xm, FitOptions(max_components=20, max_latent_dim=8, init="pca", **opts))
         result["fits"]["mocap"] = {
             "source": source,
             "shape": list(xm.shape),

@@ -27,18 +27,16 @@ import numpy as np  # noqa: E402
 
 from gcmfa.atomic import atomic_file  # noqa: E402
 from gcmfa.experiments.inference_compare import compare, public  # noqa: E402
+from gcmfa.experiments.scurve import make_data  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
+from gcmfa.tracking.mocap.datasets import load_action  # noqa: E402
 
 
 def scurve_data(n: int) -> np.ndarray:
-    from gcmfa.experiments.scurve import make_data
-
     return make_data("roweis", n, 0.06, seed=0)[0]
 
 
 def mocap_data(n: int) -> np.ndarray:
-    from gcmfa.tracking.mocap.datasets import load_action
-
     pose = np.asarray(load_action("walk", "train").pose, dtype=np.float64)
     pose = pose[:: max(1, pose.shape[0] // n)][:n]
     keep = pose.std(0) > 1e-6  # constant angles carry no information (and break the prior)

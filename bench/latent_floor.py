@@ -13,7 +13,7 @@ from pathlib import Path
 from gcmfa.atomic import atomic_file
 from gcmfa.errors import InputError
 from gcmfa.experiments.latent_floor import floor_of_table6, format_floor
-from gcmfa.experiments.table6 import plot_fig4
+from gcmfa.experiments.table6_report import plot_fig4
 
 
 def main() -> None:

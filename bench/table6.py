@@ -13,7 +13,8 @@ import shutil
 from pathlib import Path
 
 from gcmfa.errors import InputError
-from gcmfa.experiments.table6 import format_tables, run_table6
+from gcmfa.experiments.table6 import run_table6
+from gcmfa.experiments.table6_report import format_tables
 
 DEFAULT_OUT = "bench/results/table6"
 

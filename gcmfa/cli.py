@@ -2,8 +2,10 @@
 
 Each module ``gcmfa/commands/<verb>.py`` defines ``add_parser(subparsers)``, which registers the
 sub-command and sets ``func`` (called with the parsed arguments; returns the exit status).
-Modules are imported lazily, so ``gcmfa data list`` does not pay for JAX compilation of trackers.
-Bad input (:class:`gcmfa.errors.InputError`, ``FileNotFoundError``) prints one line and exits 2.
+:func:`main` imports only the module of the verb it is given (all of them for ``--help``), so
+``gcmfa data list`` does not import NumPyro, ArviZ and scikit-learn for ``fit`` and ``compare``.
+Bad input (:class:`gcmfa.errors.InputError`, ``FileNotFoundError``, or arguments argparse refuses)
+prints one ``error:`` line and exits 2.
 """
 
 from __future__ import annotations
@@ -29,31 +31,35 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (argparse prints the usage too): ``gcmfa VERB: error: ...``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser(verbs=None) -> argparse.ArgumentParser:
+    """The parser with the sub-commands of ``verbs`` (default: every verb of :data:`COMMANDS`)."""
+    parser = _Parser(
         prog="gcmfa",
         description="VB globally coordinated mixtures of factor analyzers and 3D body tracking.",
     )
     parser.add_argument("--version", action="version", version=f"gcmfa {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    seen = set()
-    for module in COMMANDS.values():
-        if module in seen:
-            continue
-        seen.add(module)
-        try:
-            mod = importlib.import_module(f"gcmfa.commands.{module}")
-        except ModuleNotFoundError as err:  # a verb whose module is not written yet
-            if err.name != f"gcmfa.commands.{module}":
-                raise
-            continue
-        mod.add_parser(sub)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    modules = dict.fromkeys(COMMANDS[v] for v in (verbs or COMMANDS))
+    for module in modules:
+        importlib.import_module(f"gcmfa.commands.{module}").add_parser(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser([verb] if verb in COMMANDS else None)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, --version, or an argument argparse refused
+        return int(done.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

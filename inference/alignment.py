@@ -10,7 +10,7 @@ subject to $\\frac1N G^T G = I$: the generalised eigenproblem $A v = \\lambda B 
 $B = U^T U$; the constant solution (eigenvalue 0, since $\\sum_s r_{ns} = 1$) is dropped and the next d
 eigenvectors kept. $B$-orthogonality to the constant makes the $g_n$ zero-mean, unit-variance.
 
-:func:`post_coordinate` turns the aligned VBMFA into :class:`gcmfa.models.types.GCMFAParams`, so the
+:func:`post_coordinate` turns an aligned VBMFA into :class:`gcmfa.models.types.GCMFAParams`, so the
 same mappings (:mod:`gcmfa.inference.mappings`) reconstruct: with $z \\sim N(0, I)$ in component s,
 $g = L_s z + l_s$ gives $\\kappa_s = l_s$, $\\Sigma_s = L_s L_s^T$ (a **full** d x d matrix, which the
 mappings accept) and $\\Lambda^{g}_s = \\Lambda_s L_s^{+}$.
@@ -156,154 +156,48 @@ def aligned_params(
     )
 
 
-def fit_post_coordination(
-    x,
-    *,
-    max_components: int = 20,
-    max_latent_dim: int = 5,
-    components: int | None = None,
-    latent_dim: int | None = None,
-    init: str = "lle",
-    seed: int = 0,
-    prior=None,
-    dtype=None,
-    max_iter: int = 500,
-    tol: float = 1e-6,
-    omega: float = 1.0,
-    max_failures: int = 20,
-    ard_threshold: float = 1.0,
+def post_coordinate(
+    state, x: np.ndarray, latent_dim: int, noise_level: float, *, ard_threshold: float = 1.0,
     n_neighbors: int = 12,
-    eigen_solver: str = "auto",
-    noise: str = "diagonal",
-    tries_per_parent: int = 1,
-    split_axes: int = 0,
-    merge_tries: int = 0,
-    restarts: int = 1,
-    progress=None,
-    **_unused,
-):
-    """The post-coordination comparator (paper Sect. 5.3): VBMFA with Beal's births and deaths,
-    then the Teh-Roweis alignment.
+) -> tuple[GCMFAParams, Alignment]:  # fmt: skip
+    """Align a fitted VBMFA (Beal's model: local $z \\sim N(0, I)$) into one d-dimensional space.
 
-    S is chosen by :func:`gcmfa.inference.selection.select_structure` with the VBMFA backend; the
-    global d by the same ARD rule on the mass-weighted, per-component sorted column variances
-    $\\|E[\\Lambda_{s,:j}]\\|^2$ (local $z \\sim N(0, I)$) against the mean noise variance. Each
-    component contributes its d largest columns as local coordinates to the alignment.
-    ``init`` only names the k-means space of fixed-S starts (VBMFA has no global coordinates).
-    ``tries_per_parent``, ``split_axes``, ``merge_tries`` (SMEM merges ranked by the cosine of
-    the responsibilities) and ``restarts`` (keep the VBMFA fit with the highest bound over seeds
-    ``seed, seed + 1, ...``) set the split search as for the VBGCMFA (defaults: Beal's rule, no
-    merges, one run).
+    Each active component contributes its ``latent_dim`` largest local columns
+    ($\\|E[\\Lambda_{s,:j}]\\|^2$) as local coordinates; columns the ARD rule reads as noise
+    (variance below ``ard_threshold`` times ``noise_level``) carry no coordinate. The LLC
+    alignment (:func:`align`) then gives the GCMFA point parameters (:func:`aligned_params`).
+
+    Args:
+      state: a :class:`gcmfa.inference.vbmfa.VBMFAState` (capacity K, d_max).
+      x: (N, D) the data it was fitted to.
+      latent_dim: d, the global latent dimension.
+      noise_level: the mean noise variance of the ARD rule.
 
     Returns:
-      :class:`gcmfa.inference.selection.FitOutput`; ``fitted.params`` has full (S, d, d) latent
-      covariances.
+      ``(params, alignment)``; ``params.latent_variances`` are full (S, d, d) matrices.
     """
-    import time
-
-    import jax
-
-    from gcmfa.inference.initialise import kmeans_responsibilities
-    from gcmfa.inference.io import FittedModel
-    from gcmfa.inference.selection import (
-        FitOutput,
-        VBMFABackend,
-        active_dimensions,
-        best_of_restarts,
-        describe_prior,
-        select_structure,
-        summary_of,
-    )
-    from gcmfa.models.types import GCMFAConfig
-
-    t0 = time.perf_counter()
-    x = np.asarray(x)
-    fixed = components is not None and latent_dim is not None
-    k_cap = int(components) if fixed else int(max_components)
-    d_cap = int(latent_dim) if fixed else int(max_latent_dim)
-    backend = VBMFABackend(
-        x,
-        GCMFAConfig(k_cap, d_cap, x.shape[1]),
-        prior,
-        dtype=dtype,
-        max_iter=max_iter,
-        tol=tol,
-        noise=noise,
-    )
-
-    def run(seed_r: int):
-        resp0 = kmeans_responsibilities(x, k_cap if fixed else 1, k_cap, seed=seed_r)
-        return select_structure(
-            backend,
-            resp0,
-            None,
-            key=jax.random.PRNGKey(seed_r),
-            omega=omega,
-            max_failures=max_failures,
-            ard_threshold=ard_threshold,
-            prune_dims=False,
-            select_components=not fixed,
-            tries_per_parent=tries_per_parent,
-            split_axes=split_axes,
-            merge_tries=merge_tries,
-            progress=progress,
-        )
-
-    result, restart_elbos = best_of_restarts(run, seed, restarts)
-    st = result.fit.state
-    active = np.asarray(st.active)
-    if fixed:
-        d = d_cap
-    else:
-        d = int(np.sum(active_dimensions(result.dim_variance, result.noise_level, ard_threshold)))
-        d = max(d, 1)
-    resp = np.asarray(st.resp)[:, active]
+    active = np.asarray(state.active)
+    d = latent_dim
+    resp = np.asarray(state.resp)[:, active]
     resp = resp / resp.sum(axis=1, keepdims=True)
-    lam = np.asarray(st.load_mean[..., 1:])[active]  # (S, D, d_max)
+    lam = np.asarray(state.load_mean[..., 1:])[active]  # (S, D, d_max)
     order = np.argsort(-np.sum(lam**2, axis=1), axis=1)[:, :d]  # (S, d) largest columns
     lam = np.take_along_axis(lam, order[:, None, :], axis=2)
-    z = np.asarray(st.z_mean)[:, active]  # (N, S, d_max)
+    z = np.asarray(state.z_mean)[:, active]  # (N, S, d_max)
     z = np.take_along_axis(z, order[None], axis=2)
     # local columns pruned by the ARD rule (variance below the noise) carry no coordinate
     col_var = np.sum(lam**2, axis=1)  # (S, d)
-    keep = col_var > ard_threshold * result.noise_level
+    keep = col_var > ard_threshold * noise_level
     keep[:, 0] = True
     z = z * keep[None]
     lam = lam * keep[:, None, :]
     alignment = align(x, resp, z, d, n_neighbors=n_neighbors)
-    u = np.asarray(st.dirichlet)[active]
+    u = np.asarray(state.dirichlet)[active]
     params = aligned_params(
         u / u.sum(),
-        np.asarray(st.load_mean[..., 0])[active],
+        np.asarray(state.load_mean[..., 0])[active],
         lam,
-        np.asarray(st.noise_var),
+        np.asarray(state.noise_var),
         alignment,
     )
-    seconds = time.perf_counter() - t0
-    summary = summary_of(result, "post-coordination", seconds)
-    summary["latent_dim"] = d
-    meta = {
-        "method": "post-coordination",
-        "elbo": float(result.elbo),
-        "elbo_kind": "VBMFA bound (Beal 2003), not comparable with the VBGCMFA bound",
-        "seed": int(seed),
-        "restarts": {"count": int(restarts), "elbo": restart_elbos},
-        "noise": noise,
-        "capacity": {"max_components": k_cap, "max_latent_dim": d_cap},
-        "prior": describe_prior(backend.prior),
-        "alignment": {"n_neighbors": n_neighbors, "eigenvalues": alignment.eigenvalues.tolist()},
-        "ard_rule": {
-            "rule": "keep d = #{j: sum_s (N_s/N) sorted_j ||E[Lambda_s[:, j]]||^2 "
-            "> threshold * mean_i Psi_ii}",
-            "threshold": ard_threshold,
-            "dim_variance": result.dim_variance.tolist(),
-            "noise_level": result.noise_level,
-        },
-        "summary": {k: v for k, v in summary.items() if k != "elbo_trace"},
-    }
-    fitted = FittedModel(
-        params=params, posterior=None, meta=meta, history=[r.to_json() for r in result.history]
-    )
-    out = FitOutput(fitted, summary, result)
-    out.selection.extra["alignment"] = alignment
-    return out
+    return params, alignment

@@ -11,7 +11,7 @@ $T_s = \\mathrm{diag}(\\bar\\tau_s)$ and
 .. math::
 
     Q_s = \\sum_i \\bar\\psi_i E[w_{si} w_{si}^T] =
-        \\begin{pmatrix} Q^{gg}_s & Q^{g1}_s \\\\ Q^{1g}_s & Q^{11}_s \\end{pmatrix},\\qquad
+        \\begin{pmatrix} Q^{gg}_s & Q^{g1}_s \\ Q^{1g}_s & Q^{11}_s \\end{pmatrix},\\qquad
     V_s = T_s + Q^{gg}_s,
 
     H_s = \\sum_n r_{ns} E[h_{ns} h_{ns}^T],\\qquad G_{si} = \\sum_n r_{ns} x_{ni} E[h_{ns}].
@@ -35,6 +35,8 @@ Algorithm 3 for the coordination parts, here with every expectation over the par
 - ``update_noise``: with $R_i = \\sum_n x_{ni}^2 - 2\\sum_s \\bar w_{si}^T G_{si}
   + \\sum_s \\mathrm{tr}(E[w_{si}w_{si}^T] H_s)$: $a = a^*_\\Psi + N/2$, $b = b^*_\\Psi + R_i/2$; or the
   ML-II point estimate $\\psi_i = N / R_i$ when the prior on the noise is ``None``.
+- ``update_isotropic_noise`` (``noise="isotropic"``): $\\Psi = \\sigma^2 I$, the ML-II point
+  estimate $\\psi = ND / \\sum_i R_i$.
 
 Corrections of and additions to the paper's Appendix (Algorithm 3 is the point-estimate EM of
 Verbeek 2006; with VB factors it changes as follows):
@@ -73,23 +75,20 @@ References:
 
 from __future__ import annotations
 
-import sys
-import warnings
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
-from tqdm.auto import tqdm
 
-from gcmfa.inference.elbo import (
-    _prior_vectors,
-    elbo_terms,
+from gcmfa.inference.elbo import elbo_terms
+from gcmfa.inference.expectations import (
+    SuffStats,
+    augmented_stats,
     expected_log_terms,
+    masked_inverse,
     masked_local,
     moments,
     prior_vectors,
+    sufficient_statistics,
 )
 from gcmfa.inference.posterior import (
     CAVIInfo,
@@ -103,104 +102,14 @@ from gcmfa.inference.posterior import (
     QRowGaussian,
     expected_precision,
 )
-from gcmfa.models.priors import GCMFAPrior, check_conjugate
+from gcmfa.models.priors import GCMFAPrior
 from gcmfa.models.types import GCMFAConfig
 
-__all__ = [
-    "ConvergenceWarning",
-    "SuffStats",
-    "UPDATE_ORDER",
-    "cavi_step",
-    "e_step",
-    "fit_cavi",
-    "init_state",
-    "m_step",
-    "sufficient_statistics",
-    "update_ard",
-    "update_assignments",
-    "update_centres",
-    "update_latent_precisions",
-    "update_latents",
-    "update_loadings",
-    "update_noise",
-    "update_weights",
+__all__ = [  # fmt: skip
+    "NOISE_MODELS", "UPDATE_ORDER", "cavi_step", "e_step", "m_step", "update_ard",
+    "update_assignments", "update_centres", "update_isotropic_noise", "update_latent_precisions",
+    "update_latents", "update_loadings", "update_noise", "update_weights",
 ]
-
-
-class ConvergenceWarning(UserWarning):
-    """CAVI stopped at ``max_iter`` before the relative change of F fell below ``tol``."""
-
-
-class SuffStats(NamedTuple):
-    """Responsibility-weighted sufficient statistics of the local factors (sums over n).
-
-    :param count: $N_s = \\sum_n r_{ns}$, (K,).
-    :param latent_sum: $M_s = \\sum_n r_{ns} m_n$, (K, d).
-    :param latent_outer: $\\sum_n r_{ns} (C_n + m_n m_n^T)$, (K, d, d).
-    :param data_sum: $X_s = \\sum_n r_{ns} x_n$, (K, D).
-    :param data_latent: $\\sum_n r_{ns} x_n m_n^T$, (K, D, d).
-    :param data_sq: $\\sum_n x_n \\circ x_n$, (D,).
-    """
-
-    count: Array
-    latent_sum: Array
-    latent_outer: Array
-    data_sum: Array
-    data_latent: Array
-    data_sq: Array
-
-
-def _spd_inv(p: Array) -> Array:
-    """Inverse of a batch of symmetric positive definite matrices via Cholesky, symmetrised."""
-    chol = jnp.linalg.cholesky(p)
-    eye = jnp.broadcast_to(jnp.eye(p.shape[-1], dtype=p.dtype), p.shape)
-    inv = jax.scipy.linalg.cho_solve((chol, True), eye)
-    return 0.5 * (inv + jnp.swapaxes(inv, -1, -2))
-
-
-def _masked_inv(p: Array, mask: Array) -> Array:
-    """Inverse of the ``mask`` block of ``p`` (..., q, q), zero outside it."""
-    outer = mask[:, None] * mask[None, :]
-    eye = jnp.eye(p.shape[-1], dtype=p.dtype)
-    return _spd_inv(p * outer + eye * (1.0 - mask)) * outer
-
-
-@jax.jit
-def sufficient_statistics(local: LocalPosterior, data: Array, posterior: Posterior) -> SuffStats:
-    """Compute :class:`SuffStats` (masked to the active components and dimensions)."""
-    local = masked_local(local, posterior)
-    r, m, c = local.resp, local.latent_mean, local.latent_cov
-    return SuffStats(
-        count=jnp.sum(r, axis=0),
-        latent_sum=r.T @ m,
-        latent_outer=jnp.einsum("ns,njk->sjk", r, c) + jnp.einsum("ns,nj,nk->sjk", r, m, m),
-        data_sum=r.T @ data,
-        data_latent=jnp.einsum("ns,ni,nj->sij", r, data, m),
-        data_sq=jnp.sum(data * data, axis=0),
-    )
-
-
-def _h_stats(stats: SuffStats, kappa: Array, kappa_cov: Array) -> tuple[Array, Array]:
-    """$H_s$ (K, d+1, d+1) and $G_{si}$ (K, D, d+1) from the statistics and the (masked) q(kappa)."""
-    n, m1 = stats.count, stats.latent_sum
-    hgg = (
-        stats.latent_outer
-        - kappa[:, :, None] * m1[:, None, :]
-        - m1[:, :, None] * kappa[:, None, :]
-        + n[:, None, None] * (kappa[:, :, None] * kappa[:, None, :] + kappa_cov)
-    )
-    hg1 = m1 - n[:, None] * kappa
-    top = jnp.concatenate([hgg, hg1[:, :, None]], axis=-1)
-    bottom = jnp.concatenate([hg1, n[:, None]], axis=-1)[:, None, :]
-    h = jnp.concatenate([top, bottom], axis=-2)
-    g = jnp.concatenate(
-        [
-            stats.data_latent - stats.data_sum[:, :, None] * kappa[:, None, :],
-            stats.data_sum[:, :, None],
-        ],
-        axis=-1,
-    )
-    return h, g
 
 
 # ----------------------------------------------------------------------------- local factors
@@ -225,7 +134,7 @@ def update_latents(
     lin_s = jnp.einsum("sjk,sk->sj", v, mom.kappa) - qg1  # (K, d)
     y = jnp.einsum("ni,sij->nsj", data * mom.psi, mom.w[..., :-1])  # (N, K, d)
     lin = r @ lin_s + jnp.einsum("ns,nsj->nj", r, y)
-    cov = _masked_inv(prec, mom.dim_mask)
+    cov = masked_inverse(prec, mom.dim_mask)
     mean = jnp.einsum("njk,nk->nj", cov, lin)
     return local._replace(latent_mean=mean, latent_cov=cov)
 
@@ -265,7 +174,7 @@ def update_weights(
     """Update $q(\\pi) = \\mathrm{Dir}(u^* + N_s)$ (Beal 2003 ch. 4, inferQpi)."""
     st = _stats(stats, local, data, posterior)
     pv = prior_vectors(prior, posterior)
-    alpha = jnp.where(posterior.active, pv["u"] + st.count, pv["u"])
+    alpha = jnp.where(posterior.active, pv.u + st.count, pv.u)
     return posterior._replace(weights=QDirichlet(alpha))
 
 
@@ -284,10 +193,10 @@ def update_latent_precisions(
     st = _stats(stats, local, data, posterior)
     mom = moments(posterior)
     pv = prior_vectors(prior, posterior)
-    h, _ = _h_stats(st, mom.kappa, mom.kappa_cov)
+    h, _ = augmented_stats(st, mom.kappa, mom.kappa_cov)
     hdiag = jnp.diagonal(h[:, :-1, :-1], axis1=-2, axis2=-1)  # (K, d)
-    shape = pv["tau_a"] + 0.5 * st.count[:, None]
-    rate = pv["tau_b"] + 0.5 * hdiag
+    shape = pv.tau_a + 0.5 * st.count[:, None]
+    rate = pv.tau_b + 0.5 * hdiag
     return posterior._replace(latent_precision=QGamma(shape, rate))
 
 
@@ -310,15 +219,15 @@ def update_centres(
     qgg, qg1 = mom.q_mat[:, :-1, :-1], mom.q_mat[:, :-1, -1]
     v = qgg + jax.vmap(jnp.diag)(mom.tau)
     n = st.count
-    prec = jnp.diag(pv["kappa_prec"])[None] + n[:, None, None] * v
+    prec = jnp.diag(pv.kappa_prec)[None] + n[:, None, None] * v
     lam_psi_x = jnp.einsum("sij,i,si->sj", mom.w[..., :-1], mom.psi, st.data_sum)
     lin = (
-        (pv["kappa_prec"] * pv["kappa0"])[None]
+        (pv.kappa_prec * pv.kappa0)[None]
         + jnp.einsum("sjk,sk->sj", v, st.latent_sum)
         - lam_psi_x
         + n[:, None] * qg1
     )
-    cov = _masked_inv(prec, mom.dim_mask)
+    cov = masked_inverse(prec, mom.dim_mask)
     mean = jnp.einsum("sjk,sk->sj", cov, lin)
     return posterior._replace(centres=QGaussian(mean, cov))
 
@@ -339,13 +248,13 @@ def update_loadings(
     st = _stats(stats, local, data, posterior)
     mom = moments(posterior)
     pv = prior_vectors(prior, posterior)
-    h, g = _h_stats(st, mom.kappa, mom.kappa_cov)
+    h, g = augmented_stats(st, mom.kappa, mom.kappa_cov)
     k, obs_dim, d1 = posterior.loadings.mean.shape
     e_rho = expected_precision(posterior.ard_precision)
     prior_prec = jnp.concatenate(
         [
             jnp.broadcast_to(e_rho[:, None, :], (k, obs_dim, d1 - 1)),
-            jnp.broadcast_to(pv["mu_prec"][None, :, None], (k, obs_dim, 1)),
+            jnp.broadcast_to(pv.mu_prec[None, :, None], (k, obs_dim, 1)),
         ],
         axis=-1,
     )
@@ -355,12 +264,12 @@ def update_loadings(
     prior_lin = jnp.concatenate(
         [
             jnp.zeros((k, obs_dim, d1 - 1), prec.dtype),
-            jnp.broadcast_to((pv["mu_prec"] * pv["mu0"])[None, :, None], (k, obs_dim, 1)),
+            jnp.broadcast_to((pv.mu_prec * pv.mu0)[None, :, None], (k, obs_dim, 1)),
         ],
         axis=-1,
     )
     lin = (prior_lin + mom.psi[None, :, None] * g) * mom.aug_mask
-    cov = _masked_inv(prec, mom.aug_mask)
+    cov = masked_inverse(prec, mom.aug_mask)
     mean = jnp.einsum("sijk,sik->sij", cov, lin)
     return posterior._replace(loadings=QRowGaussian(mean, cov))
 
@@ -380,7 +289,7 @@ def update_ard(
     obs_dim = posterior.loadings.mean.shape[1]
     lam2 = jnp.sum(jnp.diagonal(mom.w_outer, axis1=-2, axis2=-1)[..., :-1], axis=1)  # (K, d)
     return posterior._replace(
-        ard_precision=QGamma(pv["ard_a"] + 0.5 * obs_dim, pv["ard_b"] + 0.5 * lam2)
+        ard_precision=QGamma(pv.ard_a + 0.5 * obs_dim, pv.ard_b + 0.5 * lam2)
     )
 
 
@@ -400,7 +309,7 @@ def update_noise(
     st = _stats(stats, local, data, posterior)
     mom = moments(posterior)
     pv = prior_vectors(prior, posterior)
-    h, g = _h_stats(st, mom.kappa, mom.kappa_cov)
+    h, g = augmented_stats(st, mom.kappa, mom.kappa_cov)
     act = posterior.active.astype(data.dtype)
     cross = jnp.einsum("s,sij,sij->i", act, mom.w, g)
     quad = jnp.einsum("s,sijk,sjk->i", act, mom.w_outer, h)
@@ -414,8 +323,30 @@ def update_noise(
         tiny = jnp.finfo(data.dtype).tiny
         return posterior._replace(noise_precision=QPoint(num / jnp.maximum(resid, tiny)))
     return posterior._replace(
-        noise_precision=QGamma(pv["psi_a"] + 0.5 * num, pv["psi_b"] + 0.5 * resid)
+        noise_precision=QGamma(pv.psi_a + 0.5 * num, pv.psi_b + 0.5 * resid)
     )
+
+
+@jax.jit
+def update_isotropic_noise(
+    posterior: Posterior,
+    local: LocalPosterior,
+    data: Array,
+    prior: GCMFAPrior,
+    stats: SuffStats | None = None,
+) -> Posterior:
+    """The isotropic noise $\\Psi = \\sigma^2 I$ as an ML-II point estimate (``noise="isotropic"``).
+
+    With $R_i$ the expected squared residual of coordinate i (:func:`update_noise`), F contains
+    $\\sum_i [\\tfrac N2 \\log\\psi - \\tfrac\\psi2 R_i]$, maximised by $\\psi = ND / \\sum_i R_i$: the
+    harmonic mean of the per-coordinate ML-II precisions $N / R_i$ that :func:`update_noise`
+    returns. Requires ``prior.noise_precision is None`` (a point estimate; F has no noise KL).
+    """
+    if not isinstance(posterior.noise_precision, QPoint):
+        raise ValueError("isotropic noise is an ML-II point estimate: use prior.noise_precision=None")
+    psi = update_noise(posterior, local, data, prior, stats).noise_precision.value
+    iso = psi.shape[-1] / jnp.sum(1.0 / psi)
+    return posterior._replace(noise_precision=QPoint(jnp.full_like(psi, iso)))
 
 
 # ----------------------------------------------------------------------------- sweeps
@@ -431,6 +362,9 @@ UPDATE_ORDER = (
     "noise",
 )
 """The order of the updates in one :func:`cavi_step` sweep."""
+
+NOISE_MODELS = ("diagonal", "isotropic")
+"""The shared noise: the paper's diagonal $\\Psi$ (its factor as the prior says), or $\\sigma^2 I$."""
 
 _GLOBAL_UPDATES = {
     "weights": update_weights,
@@ -451,20 +385,35 @@ def e_step(
 
 
 def m_step(
-    posterior: Posterior, local: LocalPosterior, data: Array, prior: GCMFAPrior
+    posterior: Posterior,
+    local: LocalPosterior,
+    data: Array,
+    prior: GCMFAPrior,
+    noise: str = "diagonal",
 ) -> Posterior:
     """Update the global factors in the order of :data:`UPDATE_ORDER` (statistics computed once).
 
-    Each update is its own jitted function; the composition is pure and jit-able.
+    Each update is its own jitted function; the composition is pure and jit-able. ``noise``
+    (:data:`NOISE_MODELS`) picks the last update: :func:`update_noise` or
+    :func:`update_isotropic_noise`.
     """
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+    updates = dict(_GLOBAL_UPDATES)
+    if noise == "isotropic":
+        updates["noise"] = update_isotropic_noise
     stats = sufficient_statistics(local, data, posterior)
     for name in UPDATE_ORDER[2:]:
-        posterior = _GLOBAL_UPDATES[name](posterior, local, data, prior, stats)
+        posterior = updates[name](posterior, local, data, prior, stats)
     return posterior
 
 
 def cavi_step(
-    state: CAVIState, data: Array, prior: GCMFAPrior, config: GCMFAConfig
+    state: CAVIState,
+    data: Array,
+    prior: GCMFAPrior,
+    config: GCMFAConfig,
+    noise: str = "diagonal",
 ) -> tuple[CAVIState, CAVIInfo]:
     """One CAVI sweep (E-step then M-step, :data:`UPDATE_ORDER`) and the bound after it.
 
@@ -479,17 +428,19 @@ def cavi_step(
       data: (N, D).
       prior: conjugate priors (cast to the data's dtype).
       config: capacity K = ``num_components``, d = ``latent_dim`` (used for a shape check).
+      noise: ``"diagonal"`` or ``"isotropic"`` (:func:`m_step`).
     """
-    _check_shapes(state.posterior, data, config)
+    check_shapes(state.posterior, data, config)
     local = e_step(state.posterior, state.local, data, prior)
-    posterior = m_step(state.posterior, local, data, prior)
+    posterior = m_step(state.posterior, local, data, prior, noise)
     terms = elbo_terms(posterior, local, data, prior)
     f = terms.total()
     new = CAVIState(posterior, local, f, state.step + 1)
     return new, CAVIInfo(elbo_terms=terms, delta=f - state.elbo)
 
 
-def _check_shapes(posterior: Posterior, data: Array, config: GCMFAConfig) -> None:
+def check_shapes(posterior: Posterior, data: Array, config: GCMFAConfig) -> None:
+    """Refuse a posterior whose capacity or data whose width is not ``config``'s."""
     k, obs_dim, d1 = posterior.loadings.mean.shape
     if (k, d1 - 1, obs_dim) != (config.num_components, config.latent_dim, config.obs_dim):
         raise ValueError(
@@ -497,177 +448,3 @@ def _check_shapes(posterior: Posterior, data: Array, config: GCMFAConfig) -> Non
         )
     if data.ndim != 2 or data.shape[1] != config.obs_dim:
         raise ValueError(f"data must have shape (N, {config.obs_dim}), got {data.shape}")
-
-
-# ----------------------------------------------------------------------------- init and driver
-
-
-def _cast_prior(prior: GCMFAPrior, dtype) -> GCMFAPrior:
-    return jax.tree.map(lambda v: jnp.asarray(v, dtype), prior)
-
-
-def init_state(
-    data: Array,
-    config: GCMFAConfig,
-    prior: GCMFAPrior,
-    resp: Array,
-    latent_mean: Array,
-    *,
-    latent_cov: Array | None = None,
-    active: Array | None = None,
-    active_dims: Array | None = None,
-    dtype=jnp.float32,
-    num_m_steps: int = 2,
-) -> CAVIState:
-    """A CAVI state from initial local factors (e.g. LLE/PCA coordinates and k-means responsibilities).
-
-    The global factors are built from the given q(s_n), q(g_n) by ``num_m_steps`` M-steps (the
-    first starts from $q(\\kappa_s)$ at the responsibility-weighted mean of $m_n$, zero loadings and
-    $E[\\psi_i] = 1/\\mathrm{var}(x_i)$). The local factors are kept as given, so the first
-    :func:`cavi_step` starts with them.
-
-    Args:
-      data: (N, D).
-      config: capacity K, d and D.
-      prior: conjugate priors.
-      resp: (N, K) initial responsibilities (renormalised over the active components).
-      latent_mean: (N, d) initial latent means (unit variance scale, Appendix).
-      latent_cov: (N, d, d) or None for $10^{-2} I$.
-      active: (K,) bool, default all; active_dims: (d,) bool, default all.
-      dtype: float dtype of the state.
-      num_m_steps: M-steps used to build the global factors.
-    """
-    check_conjugate(prior)
-    x = jnp.asarray(data, dtype)
-    prior = _cast_prior(prior, dtype)
-    k, d, obs_dim = config.num_components, config.latent_dim, config.obs_dim
-    n = x.shape[0]
-    if x.shape != (n, obs_dim):
-        raise ValueError(f"data must have shape (N, {obs_dim}), got {x.shape}")
-    active = jnp.ones((k,), bool) if active is None else jnp.asarray(active, bool)
-    active_dims = jnp.ones((d,), bool) if active_dims is None else jnp.asarray(active_dims, bool)
-    resp = jnp.where(active[None], jnp.asarray(resp, dtype), 0.0)
-    if resp.shape != (n, k) or latent_mean.shape != (n, d):
-        raise ValueError(
-            f"resp must be (N, K) = ({n}, {k}) and latent_mean (N, d) = ({n}, {d}), got "
-            f"{resp.shape} and {latent_mean.shape}"
-        )
-    row = jnp.sum(resp, axis=-1, keepdims=True)
-    uniform = active.astype(dtype)[None] / jnp.sum(active)
-    resp = jnp.where(row > 0, resp / jnp.where(row > 0, row, 1.0), uniform)
-    if latent_cov is None:
-        latent_cov = jnp.broadcast_to(1e-2 * jnp.eye(d, dtype=dtype), (n, d, d))
-    local = LocalPosterior(resp, jnp.asarray(latent_mean, dtype), jnp.asarray(latent_cov, dtype))
-
-    pv = _prior_vectors(prior, k, d, obs_dim, dtype)
-    count = jnp.sum(local.resp, axis=0)
-    kappa0 = (local.resp.T @ local.latent_mean) / jnp.maximum(count, 1e-12)[:, None]
-    var = jnp.maximum(jnp.var(x, axis=0), jnp.finfo(dtype).tiny)
-    if prior.noise_precision is None:
-        noise = QPoint(1.0 / var)
-    else:
-        shape = pv["psi_a"] + 0.5 * n
-        noise = QGamma(shape, shape * var)
-    posterior = Posterior(
-        weights=QDirichlet(pv["u"]),
-        ard_precision=QGamma(pv["ard_a"], pv["ard_b"]),
-        loadings=QRowGaussian(
-            jnp.zeros((k, obs_dim, d + 1), dtype), jnp.zeros((k, obs_dim, d + 1, d + 1), dtype)
-        ),
-        centres=QGaussian(kappa0, jnp.zeros((k, d, d), dtype)),
-        latent_precision=QGamma(pv["tau_a"], pv["tau_b"]),
-        noise_precision=noise,
-        active=active,
-        active_dims=active_dims,
-    )
-    local = masked_local(local, posterior)
-    for _ in range(max(num_m_steps, 1)):
-        posterior = m_step(posterior, local, x, prior)
-    f = elbo_terms(posterior, local, x, prior).total()
-    return CAVIState(posterior, local, f, jnp.zeros((), jnp.int32))
-
-
-def _cast_state(state: CAVIState, dtype) -> CAVIState:
-    def cast(v):
-        v = jnp.asarray(v)
-        return v.astype(dtype) if jnp.issubdtype(v.dtype, jnp.floating) else v
-
-    return jax.tree.map(cast, state)
-
-
-def fit_cavi(
-    data: Array,
-    config: GCMFAConfig,
-    prior: GCMFAPrior,
-    init: CAVIState | LocalPosterior | tuple[Array, Array],
-    *,
-    max_iter: int = 500,
-    tol: float = 1e-6,
-    dtype=jnp.float32,
-    progress: bool = True,
-) -> tuple[CAVIState, np.ndarray]:
-    """Run CAVI sweeps until the relative change of F is below ``tol`` (or ``max_iter``).
-
-    Args:
-      data: (N, D) observations.
-      config: capacity K = ``num_components``, d = ``latent_dim`` (d_max) and D.
-      prior: conjugate priors (``NotImplementedError`` otherwise, see
-        :func:`gcmfa.models.priors.check_conjugate`).
-      init: a :class:`CAVIState` (continue from it, e.g. after a split: its ``elbo`` is
-        recomputed), a :class:`LocalPosterior`, or a tuple ``(resp (N, K), latent_mean (N, d))``
-        passed to :func:`init_state` (all components and dimensions active).
-      max_iter: maximum number of sweeps.
-      tol: convergence when $|F_t - F_{t-1}| \\le \\mathrm{tol} \\cdot |F_t|$.
-      dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
-      progress: show a tqdm bar on stderr.
-
-    Returns:
-      ``(state, elbo_trace)``: the final :class:`CAVIState` and F at the initial state followed by F
-      after every sweep, a float64 NumPy array of length ``iterations + 1``.
-
-    Warns:
-      ConvergenceWarning: when ``max_iter`` sweeps did not converge.
-    """
-    check_conjugate(prior)
-    x = jnp.asarray(data, dtype)
-    prior = _cast_prior(prior, dtype)
-    if isinstance(init, CAVIState):
-        state = _cast_state(init, dtype)
-        state = state._replace(elbo=elbo_terms(state.posterior, state.local, x, prior).total())
-    elif isinstance(init, LocalPosterior):
-        state = init_state(
-            x, config, prior, init.resp, init.latent_mean, latent_cov=init.latent_cov, dtype=dtype
-        )
-    else:
-        resp, latent_mean = init
-        state = init_state(x, config, prior, resp, latent_mean, dtype=dtype)
-    _check_shapes(state.posterior, x, config)
-
-    trace = [float(state.elbo)]
-    converged = False
-    with tqdm(total=max_iter, file=sys.stderr, disable=not progress, desc="CAVI") as bar:
-        for _ in range(max_iter):
-            state, _info = cavi_step(state, x, prior, config)
-            f = float(state.elbo)
-            prev = trace[-1]
-            trace.append(f)
-            bar.update(1)
-            bar.set_postfix(F=f"{f:.6g}")
-            if not np.isfinite(f):
-                warnings.warn(
-                    f"CAVI: the bound became {f} at sweep {len(trace) - 1}",
-                    ConvergenceWarning,
-                    stacklevel=2,
-                )
-                break
-            if abs(f - prev) <= tol * abs(f):
-                converged = True
-                break
-    if not converged and np.isfinite(trace[-1]):
-        warnings.warn(
-            f"CAVI did not converge in {max_iter} sweeps (last relative change "
-            f"{abs(trace[-1] - trace[-2]) / abs(trace[-1]):.3g} > tol={tol:g})",
-            ConvergenceWarning,
-            stacklevel=2,
-        )
-    return state, np.asarray(trace, dtype=np.float64)

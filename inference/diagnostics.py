@@ -35,6 +35,7 @@ from jax import Array
 from numpyro.distributions import constraints
 from numpyro.distributions.transforms import biject_to
 
+from gcmfa.inference.guide_params import svi_params_to_posterior
 from gcmfa.inference.posterior import CAVIState, Posterior, QPoint
 
 GLOBAL_DIMS = {
@@ -243,8 +244,6 @@ def to_inference_data(
         draws = sample_autonormal(key, fitted, num_draws)
         method = method or "svi-autonormal"
     elif isinstance(fitted, dict) and "q_rows_loc" in fitted:
-        from gcmfa.inference.svi import svi_params_to_posterior
-
         draws = sample_posterior(key, svi_params_to_posterior(fitted), num_draws)
         method = method or "svi-meanfield"
     else:

@@ -24,7 +24,8 @@ $h_{ns} = [g_n - \\kappa_s; 1]$,
     E[h h^T]_{gg} = C_n + C_{\\kappa,s} + (m_n - \\bar\\kappa_s)(m_n - \\bar\\kappa_s)^T,
 
 since $w$, $g_n$ and $\\kappa_s$ are independent under q. The KL and entropy helpers are in this
-module and tested against scipy / NumPyro (``tests/inference/test_kl_helpers.py``).
+module and tested against scipy / NumPyro; the moments they share with the CAVI updates are in
+:mod:`gcmfa.inference.expectations` (``tests/inference/test_kl_helpers.py``).
 
 References:
   Li, Tian, Sclaroff, Yang. IJCV 87(1), 2010, Eqs. 10-11 and the Appendix.
@@ -33,39 +34,40 @@ References:
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.scipy.special import digamma, gammaln, xlogy
 
+from gcmfa.inference.expectations import (
+    LOG_2PI,
+    Moments,
+    PriorVectors,
+    expected_log_terms,
+    masked_local,
+    moments,
+    prior_vectors,
+)
 from gcmfa.inference.posterior import (
     ELBOTerms,
     LocalPosterior,
     Posterior,
     QPoint,
     expected_log_precision,
-    expected_log_weights,
     expected_precision,
 )
 from gcmfa.models.priors import GCMFAPrior
 
-LOG_2PI = 1.8378770664093453  # log(2 pi)
-
 __all__ = [
     "ELBOTerms",
-    "Moments",
     "component_shares",
     "elbo",
     "elbo_terms",
-    "expected_log_terms",
     "gaussian_entropy",
     "kl_dirichlet",
     "kl_gamma",
     "kl_gaussian_diag_prior",
     "masked_logdet",
-    "moments",
 ]
 
 
@@ -139,165 +141,22 @@ def kl_gaussian_diag_prior(
     return 0.5 * (quad - jnp.sum(m) - log_prec - masked_logdet(cov, mask))
 
 
-# ----------------------------------------------------------------------------- moments
-
-
-class Moments(NamedTuple):
-    """Masked posterior moments shared by the bound and the CAVI updates (K, d capacity).
-
-    :param dim_mask: (d,) float, 1 on active latent dimensions.
-    :param aug_mask: (d+1,) float, ``[dim_mask, 1]`` (the last entry is the mean $\\mu$).
-    :param w: $E[w_{si}]$, (K, D, d+1), zero on inactive dimensions.
-    :param w_cov: $\\mathrm{Cov}[w_{si}]$, (K, D, d+1, d+1), zero on inactive dimensions.
-    :param w_outer: $E[w_{si} w_{si}^T]$, (K, D, d+1, d+1).
-    :param psi: $E[\\psi_i]$, (D,).
-    :param log_psi: $E[\\log\\psi_i]$, (D,).
-    :param q_mat: $Q_s = \\sum_i E[\\psi_i] E[w_{si} w_{si}^T]$, (K, d+1, d+1).
-    :param tau: $E[\\tau_{sj}]$ masked, (K, d).
-    :param log_tau: $E[\\log\\tau_{sj}]$ masked, (K, d).
-    :param kappa: $E[\\kappa_s]$ masked, (K, d).
-    :param kappa_cov: $\\mathrm{Cov}[\\kappa_s]$ masked, (K, d, d).
-    :param log_weights: $E[\\log\\pi_s]$, (K,), 0 on inactive components.
-    """
-
-    dim_mask: Array
-    aug_mask: Array
-    w: Array
-    w_cov: Array
-    w_outer: Array
-    psi: Array
-    log_psi: Array
-    q_mat: Array
-    tau: Array
-    log_tau: Array
-    kappa: Array
-    kappa_cov: Array
-    log_weights: Array
-
-
-def moments(posterior: Posterior) -> Moments:
-    """Compute the masked moments of the global factors (see :class:`Moments`)."""
-    dtype = posterior.loadings.mean.dtype
-    dm = posterior.active_dims.astype(dtype)
-    am = jnp.concatenate([dm, jnp.ones((1,), dtype)])
-    w = posterior.loadings.mean * am
-    w_cov = posterior.loadings.cov * am[:, None] * am[None, :]
-    w_outer = w_cov + w[..., :, None] * w[..., None, :]
-    psi = expected_precision(posterior.noise_precision)
-    log_psi = expected_log_precision(posterior.noise_precision)
-    q_mat = jnp.einsum("i,sijk->sjk", psi, w_outer)
-    tau = expected_precision(posterior.latent_precision) * dm
-    log_tau = expected_log_precision(posterior.latent_precision) * dm
-    kappa = posterior.centres.mean * dm
-    kappa_cov = posterior.centres.cov * dm[:, None] * dm[None, :]
-    log_w = expected_log_weights(posterior.weights, posterior.active)
-    return Moments(
-        dm, am, w, w_cov, w_outer, psi, log_psi, q_mat, tau, log_tau, kappa, kappa_cov, log_w
-    )
-
-
-def masked_local(local: LocalPosterior, posterior: Posterior) -> LocalPosterior:
-    """Zero the inactive components' responsibilities and the inactive dimensions of q(g)."""
-    dtype = local.latent_mean.dtype
-    dm = posterior.active_dims.astype(dtype)
-    return LocalPosterior(
-        resp=jnp.where(posterior.active[None, :], local.resp, 0.0),
-        latent_mean=local.latent_mean * dm,
-        latent_cov=local.latent_cov * dm[:, None] * dm[None, :],
-    )
-
-
-def expected_log_terms(
-    posterior: Posterior, local: LocalPosterior, data: Array, mom: Moments | None = None
-) -> tuple[Array, Array]:
-    """Per (n, s) expected log densities under q(g_n) and the global factors.
-
-    Returns:
-      loglik: $E[\\log N(x_n \\mid \\mu_s + \\Lambda_s(g_n - \\kappa_s), \\Psi)]$, (N, K).
-      latent_loglik: $E[\\log N(g_n \\mid \\kappa_s, \\Sigma_s)]$ over active dims, (N, K).
-      Both are 0 on inactive components.
-    """
-    if mom is None:
-        mom = moments(posterior)
-    local = masked_local(local, posterior)
-    x, m, c = data, local.latent_mean, local.latent_cov
-    obs_dim = x.shape[-1]
-    d_act = jnp.sum(mom.dim_mask)
-    kap, kcov, q = mom.kappa, mom.kappa_cov, mom.q_mat
-    qgg, qg1, q11 = q[:, :-1, :-1], q[:, :-1, -1], q[:, -1, -1]
-
-    # -2 sum_i psi_i x_ni wbar_si^T hbar_ns, hbar_ns = [m_n - kappa_s; 1]
-    a = jnp.einsum("ni,sij->nsj", x * mom.psi, mom.w)  # (N, K, d+1)
-    cross = (
-        jnp.einsum("nsj,nj->ns", a[..., :-1], m)
-        - jnp.einsum("nsj,sj->ns", a[..., :-1], kap)
-        + a[..., -1]
-    )
-    # tr(Q_s E[h h^T]): tr(Qgg (C_n + Ck_s)) + d^T Qgg d + 2 Qg1^T d + Q11, d = m_n - kappa_s
-    quad = (
-        jnp.einsum("sjk,njk->ns", qgg, c)
-        + jnp.einsum("sjk,sjk->s", qgg, kcov)[None]
-        + jnp.einsum("nj,sjk,nk->ns", m, qgg, m)
-        - 2.0 * jnp.einsum("nj,sjk,sk->ns", m, qgg, kap)
-        + jnp.einsum("sj,sjk,sk->s", kap, qgg, kap)[None]
-        + 2.0 * (m @ qg1.T - jnp.sum(qg1 * kap, axis=-1)[None])
-        + q11[None]
-    )
-    energy = jnp.sum(x * x * mom.psi, axis=-1)[:, None] - 2.0 * cross + quad
-    loglik = 0.5 * (jnp.sum(mom.log_psi) - obs_dim * LOG_2PI) - 0.5 * energy
-
-    # sum_j tau_sj E[(g_nj - kappa_sj)^2] over active j
-    g2 = jnp.diagonal(c, axis1=-2, axis2=-1) + m * m  # (N, d)
-    k2 = jnp.diagonal(kcov, axis1=-2, axis2=-1) + kap * kap  # (K, d)
-    genergy = g2 @ mom.tau.T - 2.0 * m @ (mom.tau * kap).T + jnp.sum(mom.tau * k2, axis=-1)[None]
-    latent_loglik = 0.5 * (jnp.sum(mom.log_tau, axis=-1)[None] - d_act * LOG_2PI) - 0.5 * genergy
-    active = posterior.active[None, :]
-    return jnp.where(active, loglik, 0.0), jnp.where(active, latent_loglik, 0.0)
-
-
 # ----------------------------------------------------------------------------- the bound
 
 
-def _prior_vectors(prior: GCMFAPrior, num_components: int, latent_dim: int, obs_dim: int, dtype):
-    """Broadcast the prior hyperparameters to their full shapes."""
-
-    def b(v, shape):
-        return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
-
-    return dict(
-        u=b(prior.weights.concentration, (num_components,)),
-        ard_a=b(prior.ard.shape, (num_components, latent_dim)),
-        ard_b=b(prior.ard.rate, (num_components, latent_dim)),
-        mu0=b(prior.means.mean, (obs_dim,)),
-        mu_prec=b(prior.means.precision, (obs_dim,)),
-        kappa0=b(prior.centres.mean, (latent_dim,)),
-        kappa_prec=b(prior.centres.precision, (latent_dim,)),
-        tau_a=b(prior.latent_precision.shape, (num_components, latent_dim)),
-        tau_b=b(prior.latent_precision.rate, (num_components, latent_dim)),
-        psi_a=None if prior.noise_precision is None else b(prior.noise_precision.shape, (obs_dim,)),
-        psi_b=None if prior.noise_precision is None else b(prior.noise_precision.rate, (obs_dim,)),
-    )
-
-
-def prior_vectors(prior: GCMFAPrior, posterior: Posterior) -> dict:
-    """The prior hyperparameters broadcast to the posterior's capacity shapes (a dict of arrays)."""
-    k, obs_dim, d1 = posterior.loadings.mean.shape
-    return _prior_vectors(prior, k, d1 - 1, obs_dim, posterior.loadings.mean.dtype)
-
-
-def _kl_loadings(posterior: Posterior, mom: Moments, pv: dict) -> Array:
+def _kl_loadings(posterior: Posterior, mom: Moments, pv: PriorVectors) -> Array:
     """$\\sum_{s \\in A} \\sum_i E_{q(\\rho)} KL[q(w_{si}) \\| p(\\Lambda_{si} \\mid \\rho_s) p(\\mu_{si})]$."""
     dm = mom.dim_mask
     d_act = jnp.sum(dm)
     e_rho = expected_precision(posterior.ard_precision) * dm  # (K, d)
     e_log_rho = expected_log_precision(posterior.ard_precision) * dm
     w2 = jnp.diagonal(mom.w_outer, axis1=-2, axis2=-1)  # (K, D, d+1), E[w^2]
-    mu_sq = mom.w_cov[..., -1, -1] + (mom.w[..., -1] - pv["mu0"]) ** 2  # (K, D)
+    mu_sq = mom.w_cov[..., -1, -1] + (mom.w[..., -1] - pv.mu0) ** 2  # (K, D)
     # -E[log p(w_si)]
     neg_log_p = (
         0.5 * (d_act + 1.0) * LOG_2PI
-        - 0.5 * (jnp.sum(e_log_rho, axis=-1)[:, None] + jnp.log(pv["mu_prec"])[None])
-        + 0.5 * (jnp.einsum("sj,sij->si", e_rho, w2[..., :-1]) + pv["mu_prec"] * mu_sq)
+        - 0.5 * (jnp.sum(e_log_rho, axis=-1)[:, None] + jnp.log(pv.mu_prec)[None])
+        + 0.5 * (jnp.einsum("sj,sij->si", e_rho, w2[..., :-1]) + pv.mu_prec * mu_sq)
     )
     aug_active = mom.aug_mask > 0
     ent = gaussian_entropy(masked_logdet(posterior.loadings.cov, aug_active), d_act + 1.0)
@@ -337,19 +196,19 @@ def elbo_terms(
     assignment_entropy = -jnp.sum(jnp.where(act[None], xlogy(r, r), 0.0))
     latent_entropy = jnp.sum(gaussian_entropy(masked_logdet(local.latent_cov, dims), d_act))
 
-    kl_w = kl_dirichlet(posterior.weights.concentration, pv["u"], act)
+    kl_w = kl_dirichlet(posterior.weights.concentration, pv.u, act)
     kl_l = _kl_loadings(posterior, mom, pv)
-    kl_a = _gamma_kl_sum(posterior.ard_precision, pv["ard_a"], pv["ard_b"], act, dims)
+    kl_a = _gamma_kl_sum(posterior.ard_precision, pv.ard_a, pv.ard_b, act, dims)
     kl_c = kl_gaussian_diag_prior(
-        posterior.centres.mean, posterior.centres.cov, pv["kappa0"], pv["kappa_prec"], dims
+        posterior.centres.mean, posterior.centres.cov, pv.kappa0, pv.kappa_prec, dims
     )
     kl_c = jnp.sum(jnp.where(act, kl_c, 0.0))
-    kl_t = _gamma_kl_sum(posterior.latent_precision, pv["tau_a"], pv["tau_b"], act, dims)
-    if isinstance(posterior.noise_precision, QPoint) or pv["psi_a"] is None:
+    kl_t = _gamma_kl_sum(posterior.latent_precision, pv.tau_a, pv.tau_b, act, dims)
+    if isinstance(posterior.noise_precision, QPoint) or pv.psi_a is None:
         kl_n = jnp.zeros((), data.dtype)
     else:
         q = posterior.noise_precision
-        kl_n = jnp.sum(kl_gamma(q.shape, q.rate, pv["psi_a"], pv["psi_b"]))
+        kl_n = jnp.sum(kl_gamma(q.shape, q.rate, pv.psi_a, pv.psi_b))
     return ELBOTerms(
         expected_loglik=expected_loglik,
         latent_loglik=latent_loglik,

@@ -22,6 +22,7 @@
 
 # %%
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import jax
@@ -34,7 +35,8 @@ import numpy as np
 
 from gcmfa.experiments.scurve import make_data
 from gcmfa.inference.diagnostics import summary, to_inference_data
-from gcmfa.inference.selection import fit_vbgcmfa
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.selection import VBGCMFA_SEARCH
 
 FAST = os.environ.get("GCMFA_FAST", "0") == "1"
 FIGURES = Path(os.environ.get("GCMFA_FIGURES", "figures"))
@@ -43,16 +45,16 @@ FIGURES.mkdir(parents=True, exist_ok=True)
 # %%
 N = 300 if FAST else 1200
 x, clean, t = make_data("roweis", N, 0.06, seed=0)
-out = fit_vbgcmfa(
-    x,
+options = FitOptions(
     max_components=4 if FAST else 16,
     max_latent_dim=3,
     init="lle",
     seed=0,
     max_iter=100 if FAST else 500,
     tol=1e-5 if FAST else 1e-6,
-    max_failures=2 if FAST else 20,
+    search=replace(VBGCMFA_SEARCH, max_failures=2 if FAST else 20),
 )
+out = fit_vbgcmfa(x, options)
 S, d = out.summary["num_components"], out.summary["latent_dim"]
 print(f"chosen S = {S}, d = {d}, F = {out.summary['elbo']:.2f}")
 

@@ -22,6 +22,7 @@
 
 # %%
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import jax
@@ -33,8 +34,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from gcmfa.experiments.scurve import make_data
-from gcmfa.inference import cavi, svi
-from gcmfa.inference.selection import fit_vbgcmfa
+from gcmfa.inference import cavi_driver, svi
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.selection import VBGCMFA_SEARCH
 from gcmfa.models.priors import DirichletPrior, GammaPrior, LogNormalPrior, default_prior
 from gcmfa.models.types import GCMFAConfig
 
@@ -56,8 +58,7 @@ if FAST:
     variants.pop("ARD Gamma(1, 1e-3)")
 chosen = {}
 for name, prior in variants.items():
-    out = fit_vbgcmfa(
-        x,
+    options = FitOptions(
         prior=prior,
         max_components=4 if FAST else 16,
         max_latent_dim=3,
@@ -66,8 +67,9 @@ for name, prior in variants.items():
         dtype=jnp.float64,
         max_iter=100 if FAST else 500,
         tol=1e-5 if FAST else 1e-6,
-        max_failures=2 if FAST else 20,
+        search=replace(VBGCMFA_SEARCH, max_failures=2 if FAST else 20),
     )
+    out = fit_vbgcmfa(x, options)
     chosen[name] = (out.summary["num_components"], out.summary["latent_dim"], out.summary["elbo"])
     print(f"{name:>22}: S = {chosen[name][0]}, d = {chosen[name][1]}, F = {chosen[name][2]:.2f}")
 
@@ -88,7 +90,7 @@ fig.savefig(FIGURES / "swapping_priors_structure.png", dpi=100)
 lognormal = base._replace(ard=LogNormalPrior(loc=0.0 * one, scale=one))
 config = GCMFAConfig(2, 2, x.shape[1])
 try:
-    cavi.fit_cavi(x, config, lognormal, svi.cavi_start(x, config, base), dtype=jnp.float64)
+    cavi_driver.fit_cavi(x, config, lognormal, svi.cavi_start(x, config, base), dtype=jnp.float64)
 except NotImplementedError as err:
     print("CAVI:", err)
 params, trace, times = svi.fit_svi(

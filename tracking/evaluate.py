@@ -118,8 +118,15 @@ def load_result(path) -> dict:
     return out
 
 
-def evaluate_result(result: dict, groundtruth: dict, source: str = "result") -> SequenceError:
+def evaluate_result(result, groundtruth: dict, source: str = "result") -> SequenceError:
     """Compare a result with a sequence's ground truth over their common frames.
+
+    Args:
+      result: a RESULT file's arrays (a mapping, as :func:`load_result` reads them) or a tracked
+        sequence (a NamedTuple with ``markers`` and ``frames``, as
+        :func:`gcmfa.tracking.track.track_sequence` returns).
+      groundtruth: the sequence's ``groundtruth.npz`` arrays (``markers``).
+      source: the result's name in error messages.
 
     The result's ``frames`` (if present) index the ground truth; otherwise frame t of the result
     is frame t of the sequence.
@@ -127,6 +134,8 @@ def evaluate_result(result: dict, groundtruth: dict, source: str = "result") -> 
     Raises:
       InputError: the marker counts differ, or the result has more frames than the ground truth.
     """
+    if hasattr(result, "_asdict"):  # a NamedTuple
+        result = result._asdict()
     est = np.asarray(result["markers"], np.float64)
     gt = np.asarray(groundtruth["markers"], np.float64)
     frames = np.asarray(result.get("frames", np.arange(est.shape[0])), np.int64)

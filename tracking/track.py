@@ -1,11 +1,12 @@
-"""Track a silhouette sequence with one of the three trackers: the code behind ``gcmfa track``.
+"""Track a silhouette sequence with one of the registered trackers: the code behind ``gcmfa track``.
 
 :func:`track_sequence` opens a sequence folder (:mod:`gcmfa.tracking.observe.sequence`), takes the
 subject's skeleton from its ground truth if present (HumanEva gives each subject's body
 measurements; a sequence without ground truth uses the default adult skeleton), builds the shared
 likelihood (:func:`gcmfa.tracking.observe.likelihood.make_log_likelihood_fn`), preprocesses every frame
-(a frame without a usable silhouette becomes ``None``: prediction only), runs the tracker and
-returns the estimates with their 15 HumanEva markers.
+(a frame without a usable silhouette becomes ``None``: prediction only), runs the tracker named
+in :mod:`gcmfa.tracking.filters.registry` and returns the estimates with their 15 HumanEva
+markers (:class:`TrackedSequence`).
 
 What the trackers need from training mocap besides the GCMFA (:class:`TrackingPrior`: root
 dynamics, per-frame pose change, pose bounds, a pose subsample for the APF/GPLVM) is read from
@@ -20,8 +21,8 @@ from __future__ import annotations
 import sys
 import time
 import warnings
-from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +30,9 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.models.types import GCMFAParams
+from gcmfa.tracking.filters import registry
 from gcmfa.tracking.filters.base import (
+    BuildContext,
     TrackEstimate,
     TrackingPrior,
     load_tracking_prior,
@@ -37,8 +40,36 @@ from gcmfa.tracking.filters.base import (
     save_tracking_prior,
     tracking_prior_from_clips,
 )
+from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
+from gcmfa.tracking.mocap.poses import load_file
+from gcmfa.tracking.mocap.skeleton import POSE_DIM, Skeleton, default_skeleton, make_skeleton
+from gcmfa.tracking.observe.body import body_from_skeleton
+from gcmfa.tracking.observe.likelihood import make_log_likelihood_fn
+from gcmfa.tracking.observe.observations import load_frame
+from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
 
-METHODS = ("mht", "apf", "gplvm")
+
+class TrackedSequence(NamedTuple):
+    """A tracked sequence: the arrays of a RESULT file (``_asdict()``).
+
+    Attributes:
+      markers: (T, 15, 3) mm, the HumanEva markers of the estimates.
+      pose: (T, D); pelvis: (T, 3) mm; heading: (T,) rad.
+      frames: (T,) frame indices; observed: (T,) bool (False: prediction only).
+      seconds_per_frame: () the median wall time per frame after the first two.
+      seconds: (T,) the wall time of each frame.
+      setup_seconds: () building the tracker (e.g. fitting the GPLVM).
+    """
+
+    markers: np.ndarray
+    pose: np.ndarray
+    pelvis: np.ndarray
+    heading: np.ndarray
+    frames: np.ndarray
+    observed: np.ndarray
+    seconds_per_frame: np.ndarray
+    seconds: np.ndarray
+    setup_seconds: np.ndarray
 
 
 def tracking_prior_path(model_path) -> Path:
@@ -47,16 +78,8 @@ def tracking_prior_path(model_path) -> Path:
     return p.with_name(p.stem + ".tracking.npz")
 
 
-def gplvm_cache_path(model_path) -> Path:
-    """``MODEL.gplvm.npz`` next to ``MODEL.npz``."""
-    p = Path(model_path)
-    return p.with_name(p.stem + ".gplvm.npz")
-
-
 def check_pose_dim(params: GCMFAParams, source: str = "model") -> None:
     """Refuse a model whose data dimension is not the skeleton's pose dimension."""
-    from gcmfa.tracking.mocap.skeleton import POSE_DIM
-
     if params.obs_dim != POSE_DIM:
         raise InputError(
             f"{source}: pose dimension {params.obs_dim}, but the tracker's skeleton has pose "
@@ -106,8 +129,6 @@ def load_training_clips(sources) -> tuple[list, list, list]:
                 pelvis.append(arrays["pelvis"])
                 heading.append(arrays["heading"])
         else:
-            from gcmfa.tracking.mocap.poses import load_file
-
             m = load_file(path)
             poses.append(m.pose)
             pelvis.append(m.pelvis)
@@ -142,64 +163,8 @@ def get_tracking_prior(model_path, params: GCMFAParams, train=None) -> TrackingP
     return prior_from_model_samples(params)
 
 
-def build_tracker(
-    method: str,
-    log_lik,
-    params,
-    prior,
-    cameras,
-    model_path=None,
-    *,
-    num_particles=None,
-    mht_config=None,
-    gplvm_points=300,
-    gplvm_iters=150,
-):
-    """Construct the tracker of ``method`` (``mht``, ``apf`` or ``gplvm``).
-
-    The GPLVM (latent dimension d of the GCMFA) is fitted on about ``gplvm_points`` of the stored
-    training poses (every k-th, so all clips are represented), or loaded from ``MODEL.gplvm.npz`` when that matches.
-    """
-    if method == "mht":
-        from gcmfa.tracking.filters.mht import MHTConfig, MultipleHypothesisTracker
-
-        return MultipleHypothesisTracker(log_lik, params, prior, cameras, mht_config or MHTConfig())
-    if method == "apf":
-        from gcmfa.tracking.filters.apf import AnnealedParticleFilter, APFConfig
-
-        cfg = (
-            APFConfig()
-            if num_particles is None
-            else replace(APFConfig(), num_particles=num_particles)
-        )
-        return AnnealedParticleFilter(log_lik, prior, cameras, cfg)
-    if method == "gplvm":
-        from gcmfa.tracking.filters.gplvm import fit_gplvm, fit_or_load_gplvm
-        from gcmfa.tracking.filters.gplvm_pf import GPLVMParticleFilter, GPLVMPFConfig
-
-        every = max(1, int(np.ceil(len(prior.poses) / gplvm_points)))  # spread over all clips
-        poses = np.asarray(prior.poses)[::every]
-        d = int(params.latent_dim)
-        if model_path is not None:
-            gp = fit_or_load_gplvm(gplvm_cache_path(model_path), poses, d, max_iter=gplvm_iters)
-        else:
-            gp = fit_gplvm(poses, d, max_iter=gplvm_iters)
-        cfg = (
-            GPLVMPFConfig()
-            if num_particles is None
-            else replace(GPLVMPFConfig(), num_particles=num_particles)
-        )
-        sub = prior._replace(
-            poses=poses, clip_ids=np.asarray(prior.clip_ids)[::every], stride=prior.stride * every
-        )
-        return GPLVMParticleFilter(log_lik, gp, sub, cameras, cfg)
-    raise InputError(f"--method: unknown tracker {method!r}; choose one of {', '.join(METHODS)}")
-
-
 def sequence_skeleton(gt):
     """The subject's skeleton from the ground truth (``skeleton_*`` arrays) or the default."""
-    from gcmfa.tracking.mocap.skeleton import Skeleton, default_skeleton, make_skeleton
-
     if gt is not None and all(f"skeleton_{f}" in gt for f in Skeleton._fields):
         return make_skeleton(*(gt[f"skeleton_{f}"] for f in Skeleton._fields))
     return default_skeleton()
@@ -212,8 +177,6 @@ def iter_observations(seq, num_frames: int | None = None, seed: int = 0):
     A generator, because a frame's distance transforms take C x H x W floats (3.7 MB for three
     640 x 480 cameras): a HumanEva trial of 1200 frames held at once would take 4.4 GB.
     """
-    from gcmfa.tracking.observe.observations import load_frame
-
     n = seq.num_frames if num_frames is None else min(num_frames, seq.num_frames)
     for t in range(n):
         yield load_frame(seq, t, seed=seed)
@@ -235,22 +198,20 @@ def track_sequence(
     init_from_groundtruth: bool = False,
     num_frames: int | None = None,
     num_particles: int | None = None,
-    mht_config=None,
+    config=None,
     observations=None,
     progress: bool = False,
-) -> dict:
-    """Track a sequence folder; returns the arrays of a RESULT file.
+) -> TrackedSequence:
+    """Track a sequence folder with the registered tracker ``method``.
+
+    Args:
+      config: the tracker's config (an instance of its spec's ``config_type``; default its
+        defaults); ``num_particles`` overrides the particles of a config that has them.
+      observations: the sequence's observations, if already read (:func:`load_observations`).
 
     Returns:
-      dict with ``markers`` (T, 15, 3) mm, ``pose`` (T, D), ``pelvis`` (T, 3), ``heading`` (T,),
-      ``frames`` (T,), ``observed`` (T,) bool, ``seconds_per_frame`` (), ``seconds`` (T,),
-      ``setup_seconds`` () (building the tracker, e.g. fitting the GPLVM).
+      :class:`TrackedSequence`.
     """
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
-    from gcmfa.tracking.observe.body import body_from_skeleton
-    from gcmfa.tracking.observe.likelihood import make_log_likelihood_fn
-    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
-
     check_pose_dim(params, str(model_path or "model"))
     seq = open_sequence(seq_path)
     gt = read_groundtruth(seq)
@@ -264,16 +225,8 @@ def track_sequence(
             raise InputError(f"{seq_path}: --init-from-groundtruth needs groundtruth.npz")
         start = TrackEstimate(gt["pose"][0], gt["heading"][0], gt["pelvis"][0])
     tic = time.perf_counter()
-    tracker = build_tracker(
-        method,
-        log_lik,
-        params,
-        prior,
-        cameras,
-        model_path,
-        num_particles=num_particles,
-        mht_config=mht_config,
-    )
+    context = BuildContext(log_lik, params, prior, cameras, model_path)
+    tracker = registry.build_tracker(method, context, config, num_particles)
     setup = time.perf_counter() - tic
     res = run_tracker(
         tracker, obs, jax.random.PRNGKey(seed), start, progress=progress and sys.stderr.isatty()
@@ -286,14 +239,14 @@ def track_sequence(
         skeleton,
     )
     markers = np.asarray(markers_from_joints(joints), np.float64)
-    return {
-        "markers": markers,
-        "pose": res.pose.astype(np.float64),
-        "pelvis": res.pelvis.astype(np.float64),
-        "heading": res.heading.astype(np.float64),
-        "frames": res.frames,
-        "observed": res.observed,
-        "seconds_per_frame": np.asarray(res.seconds_per_frame),
-        "seconds": res.seconds,
-        "setup_seconds": np.asarray(setup),
-    }
+    return TrackedSequence(
+        markers=markers,
+        pose=res.pose.astype(np.float64),
+        pelvis=res.pelvis.astype(np.float64),
+        heading=res.heading.astype(np.float64),
+        frames=res.frames,
+        observed=res.observed,
+        seconds_per_frame=np.asarray(res.seconds_per_frame),
+        seconds=res.seconds,
+        setup_seconds=np.asarray(setup),
+    )

@@ -15,7 +15,15 @@ from __future__ import annotations
 import json
 import sys
 
+import jax
+
+from gcmfa.commands.inputs import load_data, validate_structure_args
 from gcmfa.errors import InputError
+from gcmfa.experiments.inference_compare import compare, public
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.guides import GUIDES
+from gcmfa.inference.initialise import METHODS as INIT_METHODS
+from gcmfa.models.types import GCMFAConfig
 
 
 def add_parser(subparsers) -> None:
@@ -26,7 +34,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--steps", type=int, default=2000, metavar="N", help="SVI steps (default 2000)")
     p.add_argument("--lr", type=float, default=0.01, help="Adam step size (default 0.01)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--init", default="pca", choices=["lle", "pca"])
+    p.add_argument("--init", default="pca", choices=INIT_METHODS)
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps (default 500)")
     p.add_argument("--tol", type=float, default=1e-6, help="CAVI relative change of F to stop")
     p.add_argument("--particles", type=int, default=50, help="particles per MC ELBO estimate")
@@ -38,13 +46,9 @@ def add_parser(subparsers) -> None:
 
 
 def _validate(args) -> list[str]:
-    from gcmfa.commands.fit import validate_structure_args
-
     validate_structure_args(args, ("components", "latent_dim", "steps", "max_iter", "particles"))
     if not args.lr > 0:
         raise InputError(f"--lr: must be positive, got {args.lr}")
-    from gcmfa.inference.svi import GUIDES
-
     guides = [g.strip() for g in args.guides.split(",") if g.strip()]
     bad = [g for g in guides if g not in GUIDES]
     if bad or not guides:
@@ -54,22 +58,12 @@ def _validate(args) -> list[str]:
 
 def run(args) -> int:
     guides = _validate(args)
-    from gcmfa.commands.fit import load_data
-
     x, _ = load_data(args.data)
-    import jax
-
     jax.config.update("jax_enable_x64", True)  # bound comparisons in float64
-    import jax.numpy as jnp
-
-    from gcmfa.experiments.inference_compare import compare, public
-    from gcmfa.models.types import GCMFAConfig
-
     if args.components is None:
-        from gcmfa.inference.selection import fit_vbgcmfa
-
         print("choosing the structure by CAVI model selection ...", file=sys.stderr)
-        chosen = fit_vbgcmfa(x, init=args.init, seed=args.seed, dtype=jnp.float64)
+        options = FitOptions(init=args.init, seed=args.seed, dtype=jax.numpy.float64)
+        chosen = fit_vbgcmfa(x, options)
         config = GCMFAConfig(
             int(chosen.summary["num_components"]), int(chosen.summary["latent_dim"]), x.shape[1]
         )

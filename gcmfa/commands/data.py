@@ -19,8 +19,9 @@ import numpy as np
 
 from gcmfa.atomic import atomic_file
 from gcmfa.errors import InputError
-
-MOCAP_SUFFIXES = (".bvh", ".amc", ".txt", ".json")
+from gcmfa.tracking.mocap import datasets, poses
+from gcmfa.tracking.mocap.formats import MOCAP_SUFFIXES
+from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
 
 
 def add_parser(subparsers) -> None:
@@ -48,8 +49,6 @@ def add_parser(subparsers) -> None:
 
 
 def run_list(args: argparse.Namespace) -> int:
-    from gcmfa.tracking.mocap import datasets
-
     out = {"data_root": str(datasets.data_root()), "fps": datasets.TARGET_FPS, "actions": {}}
     for name, spec in datasets.registry().items():
         entry = {"note": spec.note}
@@ -85,8 +84,6 @@ def _check_finite(data, where):
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from gcmfa.tracking.mocap import datasets, poses
-
     src = args.source
     target = None if args.native_rate else datasets.TARGET_FPS
     if src in datasets.ACTIONS:
@@ -138,10 +135,6 @@ def run_export(args: argparse.Namespace) -> int:
 
 def export_arrays(data, heading_in_pose: bool = False) -> dict:
     """The arrays of a ``gcmfa data export`` file for an :class:`~gcmfa.tracking.mocap.datasets.ActionData`."""
-    from gcmfa.tracking.mocap import datasets
-    from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, MARKER_NAMES, pose_layout_json
-
-    args_heading = heading_in_pose
     return {
         "pose": data.pose,
         "heading": data.heading,
@@ -149,8 +142,8 @@ def export_arrays(data, heading_in_pose: bool = False) -> dict:
         "markers": data.markers,
         "marker_names": np.asarray(MARKER_NAMES),
         "joint_names": np.asarray(JOINT_NAMES),
-        "pose_layout": np.asarray(json.dumps(pose_layout_json(args_heading))),
-        "heading_in_pose": np.asarray(bool(args_heading)),
+        "pose_layout": np.asarray(json.dumps(pose_layout_json(heading_in_pose))),
+        "heading_in_pose": np.asarray(bool(heading_in_pose)),
         "clip_index": data.clip_index,
         "clip_ids": np.asarray(data.clip_ids),
         "fps": data.fps,
@@ -160,8 +153,6 @@ def export_arrays(data, heading_in_pose: bool = False) -> dict:
 
 def export_action(action: str, split: str, path, heading_in_pose: bool = False) -> dict:
     """Export an action's split to ``path`` (atomically) in the ``gcmfa data export`` format."""
-    from gcmfa.tracking.mocap import datasets
-
     data = datasets.load_action(action, split, heading_in_pose=heading_in_pose)
     _check_finite(data, f"{action}/{split}")
     arrays = export_arrays(data, heading_in_pose)

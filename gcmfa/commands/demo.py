@@ -20,6 +20,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from gcmfa.commands.data import export_action
+from gcmfa.errors import InputError
+from gcmfa.experiments import scurve
+from gcmfa.experiments.table6 import format_tables, run_table6
+from gcmfa.tracking.mocap.datasets import ACTIONS, registry
+
 STAGES = ("data", "scurve", "tracking")
 
 
@@ -40,11 +48,6 @@ def add_parser(subparsers) -> None:
 
 
 def _stage_data(out: Path, quick: bool) -> dict:
-    import numpy as np
-
-    from gcmfa.commands.data import export_action
-    from gcmfa.tracking.mocap.datasets import ACTIONS, registry
-
     summary = {}
     reg = registry()
     print(f"{'action':<12} {'split':<6} {'clips':>5} {'frames':>7}  stand-in note", flush=True)
@@ -60,8 +63,6 @@ def _stage_data(out: Path, quick: bool) -> dict:
 
 
 def _stage_scurve(out: Path, quick: bool, seed: int) -> dict:
-    from gcmfa.experiments import scurve
-
     # The S-curve's noise is isotropic by construction; a diagonal Psi would absorb the
     # axis-aligned height coordinate (see gcmfa.experiments.scurve).
     result = scurve.run(out / "scurve", quick=quick, noise_model="isotropic")
@@ -70,16 +71,12 @@ def _stage_scurve(out: Path, quick: bool, seed: int) -> dict:
 
 
 def _stage_tracking(out: Path, quick: bool, seed: int) -> dict:
-    from gcmfa.experiments.table6 import format_tables, run_table6
-
     result = run_table6(out / "tracking", quick=quick, seed=seed)
     print(format_tables(result), flush=True)
     return result
 
 
 def run(args) -> int:
-    from gcmfa.errors import InputError
-
     stages = [s.strip() for s in args.stages.split(",") if s.strip()]
     unknown = [s for s in stages if s not in STAGES]
     if unknown:

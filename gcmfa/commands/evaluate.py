@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 
+from gcmfa.errors import InputError
+from gcmfa.tracking.evaluate import error_summary, evaluate_result, load_result
+from gcmfa.tracking.observe.sequence import read_groundtruth
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -22,10 +26,6 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.evaluate import error_summary, evaluate_result, load_result
-    from gcmfa.tracking.observe.sequence import read_groundtruth
-
     result = load_result(args.result)
     gt = read_groundtruth(args.seq)
     if gt is None:

@@ -1,142 +1,36 @@
 """``gcmfa fit``, ``gcmfa embed`` and ``gcmfa reconstruct``.
 
 ``gcmfa fit DATA --out MODEL [--max-components K] [--max-latent-dim DMAX]
-[--components S --latent-dim d] [--method vbgcmfa|post-coordination] [--init lle|pca] [--seed N] [--restarts R] [--merge-tries M]
-[--json]`` learns a model (with model selection unless S and d are both given) and writes it with
-:func:`gcmfa.inference.io.save_model`. DATA is ``.npy``, ``.npz`` (array ``X`` or ``pose``; the
-``pose_layout`` of a ``gcmfa data export`` file is carried into the model header) or ``.csv``,
-shape (N, D).
+[--components S --latent-dim d] [--method M] [--init I] [--seed N] [--restarts R]
+[--merge-tries M] [--json]`` learns a model (with model selection unless S and d are both given)
+and writes it with :func:`gcmfa.inference.io.save_model`. The methods (``--method``) and
+initialisations (``--init``) are those the library registers
+(:data:`gcmfa.inference.fit.FIT_METHODS`, :data:`gcmfa.inference.initialise.METHODS`). DATA is
+``.npy``, ``.npz`` (array ``X`` or ``pose``; the ``pose_layout`` of a ``gcmfa data export`` file
+is carried into the model header) or ``.csv``, shape (N, D).
 
 ``gcmfa embed MODEL DATA --out G.npy`` writes $E[g \\mid x]$ (f_x->g, Eq. 6);
 ``gcmfa reconstruct MODEL G.npy --out X.npy`` writes f_g->x(g) (Eq. 7).
-
-Fit methods are looked up in :data:`FIT_METHODS` (name -> function ``(x, options) -> FitOutput``);
-:func:`register_method` adds one (e.g. ``svi``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
-from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from gcmfa.atomic import atomic_file
+from gcmfa.commands.inputs import load_data, validate_structure_args
 from gcmfa.errors import InputError
-
-MIN_ROWS = 20
-
-
-# ----------------------------------------------------------------------------- methods
-
-
-def _fit_vbgcmfa(x, options: dict):
-    from gcmfa.inference.selection import fit_vbgcmfa
-
-    return fit_vbgcmfa(x, **options)
-
-
-def _fit_post_coordination(x, options: dict):
-    from gcmfa.inference.alignment import fit_post_coordination
-
-    return fit_post_coordination(x, **options)
-
-
-FIT_METHODS = {
-    "vbgcmfa": _fit_vbgcmfa,
-    "post-coordination": _fit_post_coordination,
-}
-
-
-def register_method(name: str, fn) -> None:
-    """Register a fit method ``fn(x (N, D) ndarray, options: dict) -> FitOutput``.
-
-    ``options`` holds ``max_components, max_latent_dim, components, latent_dim, init, seed,
-    restarts, max_iter, tol, dtype, noise, progress`` and, when ``--merge-tries`` is given,
-    ``merge_tries``; ``FitOutput`` (:class:`gcmfa.inference.selection.FitOutput`)
-    carries the :class:`gcmfa.inference.io.FittedModel` and the ``--json`` summary.
-    """
-    FIT_METHODS[name] = fn
-
-
-def _load_optional_methods() -> None:
-    """Let other modules register methods (e.g. ``gcmfa.inference.svi.register_fit_method``)."""
-    try:
-        from gcmfa.inference import svi
-    except Exception:  # noqa: BLE001 - an optional method must never break `gcmfa fit`
-        return
-    hook = getattr(svi, "register_fit_method", None)
-    if callable(hook):
-        hook(register_method)
-
-
-# ----------------------------------------------------------------------------- input
-
-
-def _check_matrix(x, source: str, min_rows: int = MIN_ROWS) -> np.ndarray:
-    try:
-        x = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: not a numeric array") from None
-    if x.ndim != 2:
-        raise InputError(f"{source}: expected a 2-D array (N, D), got shape {x.shape}")
-    if x.shape[1] < 1:
-        raise InputError(f"{source}: no columns")
-    if x.shape[0] < min_rows:
-        raise InputError(f"{source}: too few rows ({x.shape[0]}; need at least {min_rows})")
-    if not np.all(np.isfinite(x)):
-        bad = int(np.sum(~np.isfinite(x)))
-        raise InputError(f"{source}: contains {bad} NaN or infinite values")
-    return x
-
-
-def load_data(path: str, min_rows: int = MIN_ROWS) -> tuple[np.ndarray, list | None]:
-    """Read DATA (.npy, .npz with ``X`` or ``pose``, or .csv) as (N, D) float64, plus the
-    ``pose_layout`` of a ``gcmfa data export`` file (or ``None``)."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    suffix = p.suffix.lower()
-    layout = None
-    try:
-        if suffix == ".npy":
-            x = np.load(p, allow_pickle=False)
-        elif suffix == ".npz":
-            with np.load(p, allow_pickle=False) as npz:
-                key = "X" if "X" in npz.files else "pose" if "pose" in npz.files else None
-                if key is None:
-                    raise InputError(
-                        f"{path}: .npz has no array 'X' or 'pose' "
-                        f"(found {', '.join(npz.files) or 'nothing'})"
-                    )
-                x = npz[key]
-                if "pose_layout" in npz.files:
-                    layout = json.loads(str(npz["pose_layout"]))
-        elif suffix == ".csv":
-            try:
-                x = np.loadtxt(p, delimiter=",", ndmin=2)
-            except ValueError:
-                x = np.loadtxt(p, delimiter=",", ndmin=2, skiprows=1)  # one header line
-        else:
-            raise InputError(f"{path}: unknown data format (use .npy, .npz or .csv)")
-    except InputError:
-        raise
-    except (OSError, ValueError, EOFError) as err:
-        raise InputError(
-            f"{path}: cannot read ({str(err).splitlines()[0] if str(err) else err})"
-        ) from None
-    except Exception as err:  # zipfile.BadZipFile and friends from truncated files
-        raise InputError(f"{path}: cannot read ({type(err).__name__})") from None
-    return _check_matrix(x, path, min_rows), layout
-
-
-def _load_model(path: str):
-    from gcmfa.inference.io import load_model
-
-    return load_model(path)
-
+from gcmfa.inference.fit import FIT_METHODS, FitOptions
+from gcmfa.inference.initialise import METHODS as INIT_METHODS
+from gcmfa.inference.io import load_model, save_model
+from gcmfa.inference.mappings import data_to_latent, latent_to_data
 
 # ----------------------------------------------------------------------------- commands
 
@@ -170,9 +64,10 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--method",
         default="vbgcmfa",
-        help="vbgcmfa (default), post-coordination, or a registered method",
+        choices=list(FIT_METHODS),
+        help="; ".join(f"{m.name}: {m.description}" for m in FIT_METHODS.values()),
     )
-    p.add_argument("--init", default="lle", choices=["lle", "pca"], help="latent initialisation")
+    p.add_argument("--init", default="lle", choices=INIT_METHODS, help="latent initialisation")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--restarts", type=int, default=1, help="repeat with seeds seed.. and keep the highest F"
@@ -214,21 +109,6 @@ def add_parser(subparsers) -> None:
     r.set_defaults(func=run_reconstruct)
 
 
-def validate_structure_args(args, positive_ints: tuple[str, ...]) -> None:
-    """Check --components/--latent-dim (both or neither), positive integers and a positive --tol.
-
-    Shared by ``gcmfa fit`` and ``gcmfa compare``.
-    """
-    if (args.components is None) != (args.latent_dim is None):
-        raise InputError("--components and --latent-dim: give both (fixed structure) or neither")
-    for name in positive_ints:
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise InputError(f"--{name.replace('_', '-')}: must be a positive integer, got {value}")
-    if not args.tol > 0:
-        raise InputError(f"--tol: must be positive, got {args.tol}")
-
-
 def _validate_structure(args) -> None:
     validate_structure_args(
         args,
@@ -236,38 +116,39 @@ def _validate_structure(args) -> None:
     )
 
 
-def run_fit(args) -> int:
+def _progress(rec) -> None:
+    before = "" if rec.elbo_before is None else f"{rec.elbo_before:.6g} -> "
+    print(
+        f"[{rec.proposal}] parent={rec.parent} F {before}{rec.elbo_after:.6g} "
+        f"accepted={rec.accepted} S={rec.num_components} d={rec.latent_dim} "
+        f"({rec.iterations} sweeps, {rec.seconds:.2f} s) {rec.note}".rstrip(),
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def fit_options(args, method) -> FitOptions:
+    """The :class:`~gcmfa.inference.fit.FitOptions` of the parsed flags, checked against what the
+    registered ``method`` supports (one error line for a flag it cannot honour)."""
     _validate_structure(args)
     if args.merge_tries is not None and args.merge_tries < 0:
         raise InputError(f"--merge-tries: must be a non-negative integer, got {args.merge_tries}")
-    _load_optional_methods()
-    if args.method not in FIT_METHODS:
+    fixed = args.components is not None
+    if method.search is None and not fixed:
         raise InputError(
-            f"--method: unknown method {args.method!r} (choose from {', '.join(FIT_METHODS)})"
+            f"--method {method.name}: it does no model selection; give --components and "
+            "--latent-dim"
         )
-    x, layout = load_data(args.data)
-    d_cap = args.latent_dim if args.latent_dim is not None else args.max_latent_dim
-    if args.init == "lle" and x.shape[0] <= 12 + 1:
-        raise InputError(f"{args.data}: too few rows for LLE ({x.shape[0]})")
-    if args.dtype == "float64":
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
-
-    def progress(rec):
-        before = "" if rec.elbo_before is None else f"{rec.elbo_before:.6g} -> "
-        print(
-            f"[{rec.proposal}] parent={rec.parent} F {before}{rec.elbo_after:.6g} "
-            f"accepted={rec.accepted} S={rec.num_components} d={rec.latent_dim} "
-            f"({rec.iterations} sweeps, {rec.seconds:.2f} s) {rec.note}".rstrip(),
-            file=sys.stderr,
-            flush=True,
-        )
-
-    options = dict(
+    if method.search is None and args.merge_tries is not None:
+        raise InputError(f"--merge-tries: --method {method.name} does no model search")
+    if not method.restarts and args.restarts != 1:
+        raise InputError(f"--method {method.name}: --restarts is not supported (one run per fit)")
+    search = None
+    if args.merge_tries is not None:  # otherwise the method's own search
+        search = dataclasses.replace(method.search, merge_tries=args.merge_tries)
+    return FitOptions(
         max_components=args.max_components,
-        max_latent_dim=d_cap,
+        max_latent_dim=args.max_latent_dim,
         components=args.components,
         latent_dim=args.latent_dim,
         init=args.init,
@@ -277,27 +158,31 @@ def run_fit(args) -> int:
         tol=args.tol,
         dtype=jnp.float64 if args.dtype == "float64" else jnp.float32,
         noise=args.noise,
-        progress=progress,
+        search=search,
     )
-    if args.merge_tries is not None:  # otherwise each method's own default
-        options["merge_tries"] = args.merge_tries
+
+
+def run_fit(args) -> int:
+    method = FIT_METHODS[args.method]
+    options = fit_options(args, method)
+    x, layout = load_data(args.data)
+    if args.init == "lle" and x.shape[0] <= options.n_neighbors + 1:
+        raise InputError(f"{args.data}: too few rows for LLE ({x.shape[0]})")
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
     t0 = time.perf_counter()
-    out = FIT_METHODS[args.method](x, options)
+    out = method.fit(x, options, progress=_progress)
     seconds = time.perf_counter() - t0
     fitted = out.fitted
     if layout is not None:
         fitted.meta["pose_layout"] = layout
-    fitted.meta.setdefault("method", args.method)
     fitted.meta["data"] = {
         "source": str(args.data),
         "num_data": int(x.shape[0]),
         "obs_dim": int(x.shape[1]),
     }
-    params = fitted.params
-    if not all(np.all(np.isfinite(np.asarray(a))) for a in params):
+    if not all(np.all(np.isfinite(np.asarray(a))) for a in fitted.params):
         raise RuntimeError("the fit produced non-finite parameters")
-    from gcmfa.inference.io import save_model
-
     save_model(args.out, fitted)
     summary = dict(out.summary)
     summary.update(seconds=seconds, out=str(args.out), method=args.method)
@@ -313,24 +198,18 @@ def run_fit(args) -> int:
 
 
 def _params_jnp(params):
-    import jax.numpy as jnp
-
     return type(params)(*(jnp.asarray(a) for a in params))
 
 
 def run_embed(args) -> int:
-    fitted = _load_model(args.model)
+    fitted = load_model(args.model)
     x, _ = load_data(args.data, min_rows=1)
     if x.shape[1] != fitted.params.obs_dim:
         raise InputError(
             f"{args.data}: has {x.shape[1]} columns, the model expects {fitted.params.obs_dim}"
         )
     if np.asarray(fitted.params.means).dtype == np.float64:
-        import jax
-
         jax.config.update("jax_enable_x64", True)
-    from gcmfa.inference.mappings import data_to_latent
-
     g = np.asarray(data_to_latent(_params_jnp(fitted.params), x).mean)
     with atomic_file(args.out) as tmp:
         with open(tmp, "wb") as fh:
@@ -341,7 +220,7 @@ def run_embed(args) -> int:
 
 
 def run_reconstruct(args) -> int:
-    fitted = _load_model(args.model)
+    fitted = load_model(args.model)
     g, _ = load_data(args.latent, min_rows=1)
     if g.shape[1] != fitted.params.latent_dim:
         raise InputError(
@@ -349,11 +228,7 @@ def run_reconstruct(args) -> int:
             f"dimension is {fitted.params.latent_dim}"
         )
     if np.asarray(fitted.params.means).dtype == np.float64:
-        import jax
-
         jax.config.update("jax_enable_x64", True)
-    from gcmfa.inference.mappings import latent_to_data
-
     x = np.asarray(latent_to_data(_params_jnp(fitted.params), g))
     with atomic_file(args.out) as tmp:
         with open(tmp, "wb") as fh:

@@ -1,7 +1,8 @@
 """``gcmfa render MOCAP --out SEQ``: a multi-view silhouette sequence from motion capture.
 
 MOCAP is a BVH file, an AMC file (with ``--asf``), a DeepMimic clip, or ``ACTION:CLIP`` from the
-dataset registry (:mod:`gcmfa.tracking.mocap.datasets`). The clip is resampled to 60 Hz, posed on the
+dataset registry (:mod:`gcmfa.tracking.mocap.datasets`; read by
+:func:`gcmfa.tracking.mocap.lookup.load_motion`). The clip is resampled to 60 Hz, posed on the
 capsule body model, centred in the capture area, rendered exactly in every camera (the default
 3-camera rig or ``--cameras`` .cal files), corrupted with ``--noise`` and written in the layout
 of :mod:`gcmfa.tracking.observe.sequence`.
@@ -12,6 +13,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
+
+from gcmfa.errors import InputError
+from gcmfa.tracking.mocap.lookup import load_motion
+from gcmfa.tracking.observe.camera import default_rig, read_cal, stack_cameras
+from gcmfa.tracking.observe.render import render_sequence
 
 NOISE_CHOICES = ("none", "light", "realistic", "heavy")
 
@@ -77,8 +85,6 @@ def add_parser(subparsers) -> None:
 
 def parse_frames(text: str | None, num_frames: int) -> tuple[int, int]:
     """``A:B`` (Python slice bounds, either may be empty or negative) -> (start, stop)."""
-    from gcmfa.errors import InputError
-
     if text is None:
         return 0, num_frames
     parts = text.split(":")
@@ -95,64 +101,7 @@ def parse_frames(text: str | None, num_frames: int) -> tuple[int, int]:
     return start, stop
 
 
-def resolve_clip(spec: str) -> str:
-    """``ACTION:CLIP`` (or a bare registry clip id) -> a clip id of the registry.
-
-    CLIP is a full clip id (``walk:cmu_daz/07_11``), a suffix that names one clip of the action
-    (``walk:07_11``), or an index into the action's test clips (``walk:0``).
-    """
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.mocap import datasets
-
-    clips = datasets.all_clips()
-    if spec in clips:
-        return spec
-    action, clip = spec.split(":", 1)
-    reg = datasets.registry()
-    if action not in reg:
-        raise InputError(
-            f"{spec}: unknown action {action!r} (one of {', '.join(reg)}), and not a clip id"
-        )
-    candidates = reg[action].test + reg[action].train
-    if clip.isdigit():
-        test = reg[action].test
-        if int(clip) >= len(test):
-            raise InputError(f"{spec}: {action} has {len(test)} test clips")
-        return test[int(clip)].clip_id
-    exact = [c.clip_id for c in candidates if c.clip_id == clip]
-    if exact:
-        return exact[0]
-    match = sorted({c.clip_id for c in candidates if c.clip_id.endswith(clip)})
-    if len(match) == 1:
-        return match[0]
-    if not match:
-        raise InputError(f"{spec}: no clip {clip!r} in action {action!r} (see `gcmfa data list`)")
-    raise InputError(f"{spec}: {clip!r} is ambiguous: {', '.join(match)}")
-
-
-def load_motion(spec: str, asf: str | None, fps: float):
-    """Load MOCAP: a file path or ``ACTION:CLIP`` from the registry -> (Motion, source string)."""
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.mocap import poses
-
-    path = Path(spec)
-    if path.exists() or path.suffix.lower() in (".bvh", ".amc", ".txt", ".json"):
-        return poses.load_file(path, asf=asf, target_fps=fps), str(path)
-    if ":" in spec or "/" in spec:
-        from gcmfa.tracking.mocap import datasets
-
-        clip_id = resolve_clip(spec)
-        return datasets.load_clip(clip_id, target_fps=fps), clip_id
-    raise InputError(f"{spec}: no such mocap file, and not ACTION:CLIP")
-
-
 def run(args) -> int:
-    import numpy as np
-
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.observe.camera import default_rig, read_cal, stack_cameras
-    from gcmfa.tracking.observe.render import render_sequence
-
     if args.width < 16 or args.height < 16:
         raise InputError("--width/--height: images must be at least 16x16 pixels")
     motion, source = load_motion(args.mocap, args.asf, args.fps)

@@ -1,14 +1,44 @@
-"""``gcmfa track MODEL SEQ --method mht|apf|gplvm --out RESULT.npz``: track a silhouette sequence."""
+"""``gcmfa track MODEL SEQ --method NAME --out RESULT.npz``: track a silhouette sequence.
+
+The methods are the trackers of :mod:`gcmfa.tracking.filters.registry`, read when the parser is
+built (``mht``: the paper's MHT, the default; ``apf`` and ``gplvm``: the baselines).
+"""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
+
+from gcmfa.atomic import atomic_file
+from gcmfa.errors import InputError
+from gcmfa.inference.io import load_model
+from gcmfa.tracking.evaluate import evaluate_result
+from gcmfa.tracking.filters import registry
+from gcmfa.tracking.observe.sequence import read_groundtruth
+from gcmfa.tracking.track import check_pose_dim, get_tracking_prior, track_sequence
+
+
+def _method_help() -> str:
+    specs = [registry.get(n) for n in registry.names()]
+    return "; ".join(f"{s.name}: {s.summary or s.label}" for s in specs) + " (default %(default)s)"
+
+
+def _particles_help() -> str:
+    specs = [registry.get(n) for n in registry.names()]
+    defaults = [
+        f"{s.label} {s.config_type().num_particles}"
+        for s in specs
+        if registry.has_particles(s.config_type)
+    ]
+    return f"particles of the particle filters (default: {', '.join(defaults)})"
+
 
 def add_parser(subparsers) -> None:
+    labels = [registry.get(n).label for n in registry.names()]
     p = subparsers.add_parser(
         "track",
-        help="track a multi-view silhouette sequence with the MHT, the APF or the GPLVM-PF",
+        help=f"track a multi-view silhouette sequence ({', '.join(labels)})",
         description=(
             "Track SEQ (a folder written by `gcmfa render`, or real silhouettes in that layout) "
             "with the latent-space MHT of a fitted MODEL (paper Algorithm 2) or a baseline. "
@@ -18,7 +48,9 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("model", metavar="MODEL", help="fitted model .npz (gcmfa fit)")
     p.add_argument("seq", metavar="SEQ", help="sequence folder")
-    p.add_argument("--method", choices=("mht", "apf", "gplvm"), default="mht")
+    p.add_argument(
+        "--method", choices=registry.names(), default=registry.names("ours")[0], help=_method_help()
+    )
     p.add_argument("--out", required=True, metavar="RESULT", help="result .npz")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
@@ -37,19 +69,12 @@ def add_parser(subparsers) -> None:
         ),
     )
     p.add_argument("--frames", type=int, default=None, help="track only the first N frames")
-    p.add_argument("--particles", type=int, default=None, help="APF/GPLVM-PF particles (500)")
+    p.add_argument("--particles", type=int, default=None, help=_particles_help())
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import numpy as np
-
-    from gcmfa.atomic import atomic_file
-    from gcmfa.errors import InputError
-    from gcmfa.inference.io import load_model
-    from gcmfa.tracking.track import check_pose_dim, get_tracking_prior, track_sequence
-
     if args.frames is not None and args.frames < 1:
         raise InputError("--frames: must be at least 1")
     if args.particles is not None and args.particles < 2:
@@ -81,21 +106,20 @@ def run(args) -> int:
     }
     with atomic_file(args.out) as tmp:
         np.savez(
-            tmp, header=np.asarray(json.dumps(header)), method=np.asarray(args.method), **result
+            tmp,
+            header=np.asarray(json.dumps(header)),
+            method=np.asarray(args.method),
+            **result._asdict(),
         )
     summary = {
         **header,
         "out": str(args.out),
-        "frames": int(result["markers"].shape[0]),
-        "predicted_only_frames": int((~result["observed"]).sum()),
-        "seconds_per_frame": float(result["seconds_per_frame"]),
+        "frames": int(result.markers.shape[0]),
+        "predicted_only_frames": int((~result.observed).sum()),
+        "seconds_per_frame": float(result.seconds_per_frame),
     }
-    from gcmfa.tracking.observe.sequence import read_groundtruth
-
     gt = read_groundtruth(args.seq)
     if gt is not None:
-        from gcmfa.tracking.evaluate import evaluate_result
-
         err = evaluate_result(result, gt, str(args.out))
         summary["mean_mm"] = err.mean_mm
         summary["sd_mm"] = err.sd_mm

@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.inference import svi
+from gcmfa.inference import guide_params, guides, svi
+from gcmfa.inference.cavi import cavi_step
 from gcmfa.models.priors import GCMFAPrior, default_prior
 from gcmfa.models.types import GCMFAConfig
 
@@ -38,8 +39,6 @@ def run_cavi_timed(x, config, prior, start, *, max_iter: int = 500, tol: float =
       ``(state, elbo (T+1,), seconds (T+1,))`` with F and the time at the start and after each
       sweep.
     """
-    from gcmfa.inference.cavi import cavi_step
-
     warm, _ = cavi_step(start, x, prior, config)  # compile
     warm.elbo.block_until_ready()
     state = start
@@ -91,7 +90,7 @@ def compare(
     num_particles: int = 50,
     num_keys: int = 5,
     smooth: int = 50,
-    guides: tuple[str, ...] = svi.GUIDES,
+    guides: tuple[str, ...] = guides.GUIDES,
     dtype=jnp.float64,
 ) -> dict:
     """Fit CAVI and SVI (each guide) on ``x`` with structure ``config``; return a JSON-able dict.
@@ -112,10 +111,10 @@ def compare(
     state, cavi_trace, cavi_times = run_cavi_timed(
         x, config, prior, start, max_iter=max_iter, tol=tol
     )
-    cfg = svi.compact_config(state)
+    cfg = guide_params.compact_config(state)
     mc, mc_se, _ = svi.mc_elbo(
         k_mc,
-        svi.guide_params_from_cavi(state),
+        guide_params.guide_params_from_cavi(state),
         x,
         cfg,
         prior,

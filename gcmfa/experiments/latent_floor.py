@@ -23,26 +23,30 @@ import functools
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.experiments.table6 import TARGET_RATIO  # MHT error <= 0.6 x the APF's
+from gcmfa.errors import InputError
+from gcmfa.experiments.table6_report import (  # MHT error <= 0.6 x the APF's
+    TARGET_BASELINE,
+    TARGET_RATIO,
+    ours,
+)
+from gcmfa.inference.io import load_model
+from gcmfa.inference.mappings import data_to_latent, latent_to_data
+from gcmfa.models.types import GCMFAParams
+from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
+from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
+from gcmfa.tracking.track import sequence_skeleton
 
 
 def _as_jax(params):
-    import jax.numpy as jnp
-
-    from gcmfa.models.types import GCMFAParams
-
     return GCMFAParams(*(jnp.asarray(a) for a in params))
 
 
 def _marker_fn(heading, pelvis, skeleton, dtype):
     """poses (T, D) -> markers (T, 15, 3) mm, posed with the given root of every frame."""
-    import jax
-    import jax.numpy as jnp
-
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
-
     fk = jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None))
     h, p = jnp.asarray(heading, dtype), jnp.asarray(pelvis, dtype)
     return lambda q: markers_from_joints(fk(q, h, p, skeleton))
@@ -50,10 +54,6 @@ def _marker_fn(heading, pelvis, skeleton, dtype):
 
 def round_trip_errors(params, pose, heading, pelvis, skeleton) -> np.ndarray:
     """Per-frame mean marker error (T,) mm of ``f_g->x(f_x->g(pose))`` against ``pose``."""
-    import jax.numpy as jnp
-
-    from gcmfa.inference.mappings import data_to_latent, latent_to_data
-
     params = _as_jax(params)
     x = jnp.asarray(pose, params.means.dtype)
     markers = _marker_fn(heading, pelvis, skeleton, x.dtype)
@@ -81,10 +81,6 @@ def best_latent_points(
     Returns:
       ``(g (T, d), error (T,) mm)``: the best iterate of each frame, its mean marker error.
     """
-    import jax.numpy as jnp
-
-    from gcmfa.inference.mappings import data_to_latent
-
     params = _as_jax(params)
     x = jnp.asarray(pose, params.means.dtype)
     root = (jnp.asarray(heading, x.dtype), jnp.asarray(pelvis, x.dtype))
@@ -98,11 +94,6 @@ def best_latent_points(
 def _latent_search():
     """The jitted Adam search of :func:`best_latent_points`, built once per process (compiled
     once per shape and step count, not once per call)."""
-    import jax
-    import jax.numpy as jnp
-
-    from gcmfa.inference.mappings import latent_to_data
-
     b1, b2 = 0.9, 0.999
 
     @functools.partial(jax.jit, static_argnames="steps")
@@ -149,13 +140,9 @@ def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:
       ``{"settings": {"table6", "steps", "target_ratio"}, "actions": {action: {"clip",
       "frames", "round_trip_mm", "best_latent_mm", "best_latent_per_frame_mm", "apf_mm",
       "mht_mm", "target_mm", "floor_meets_target"}}}``; ``apf_mm`` and ``mht_mm`` are the
-      Table 6 run's own errors (with its models, whatever ``models_dir`` is).
+      Table 6 run's own errors (with its models, whatever ``models_dir`` is): those of its
+      target baseline (the APF) and of ours (the MHT).
     """
-    from gcmfa.errors import InputError
-    from gcmfa.inference.io import load_model
-    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
-    from gcmfa.tracking.track import sequence_skeleton
-
     root = Path(table6_dir)
     table_path = root / "table6.json"
     if not table_path.is_file():
@@ -179,7 +166,8 @@ def floor_of_table6(table6_dir, steps: int = 400, models_dir=None) -> dict:
         gt = read_groundtruth(open_sequence(seq_dir))
         args = (params, gt["pose"], gt["heading"], gt["pelvis"], sequence_skeleton(gt))
         _, best = best_latent_points(*args, steps=steps)
-        apf, mht = entry["methods"]["apf"]["mean_mm"], entry["methods"]["mht"]["mean_mm"]
+        methods = entry["methods"]
+        apf, mht = methods[TARGET_BASELINE]["mean_mm"], methods[ours()]["mean_mm"]
         out["actions"][action] = {
             "clip": entry.get("test_clip"),
             "frames": int(len(best)),

@@ -21,7 +21,19 @@ import os
 import tempfile
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from gcmfa.tracking.mocap import skeleton as sk
+from gcmfa.tracking.mocap.kinematics import forward_kinematics
+from gcmfa.tracking.observe import likelihood as lk
+from gcmfa.tracking.observe import noise as sn
+from gcmfa.tracking.observe import observations as ob
+from gcmfa.tracking.observe import render
+from gcmfa.tracking.observe.body import body_from_skeleton
+from gcmfa.tracking.observe.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, default_rig
+from gcmfa.tracking.observe.sequence import write_sequence
 
 
 def _best_time(fn, repeats):
@@ -36,20 +48,6 @@ def _best_time(fn, repeats):
 def run(batch_sizes=(100, 500, 1000, 2500, 5000), repeats: int = 3, raster_batch: int = 40,
         num_samples: int = 192, seed: int = 0) -> dict:  # fmt: skip
     """Run the benchmark; returns a JSON-able dict (see the module docstring)."""
-    import cv2
-    import jax
-    import jax.numpy as jnp
-
-    from gcmfa.tracking.mocap import skeleton as sk
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics
-    from gcmfa.tracking.observe import likelihood as lk
-    from gcmfa.tracking.observe import noise as sn
-    from gcmfa.tracking.observe import observations as ob
-    from gcmfa.tracking.observe import render
-    from gcmfa.tracking.observe.body import body_from_skeleton
-    from gcmfa.tracking.observe.camera import DEFAULT_HEIGHT, DEFAULT_WIDTH, default_rig
-    from gcmfa.tracking.observe.sequence import write_sequence
-
     load_start = os.getloadavg()[0]  # other processes on a shared machine inflate every time
     w, h = DEFAULT_WIDTH, DEFAULT_HEIGHT
     names, cams = default_rig()
@@ -118,9 +116,7 @@ def run(batch_sizes=(100, 500, 1000, 2500, 5000), repeats: int = 3, raster_batch
         for i in range(raster_batch):
             for c in range(len(names)):
                 m = render.fill_outlines(out[i, c], w, h)
-                d_mod = cv2.distanceTransform(
-                    (m == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-                )
+                d_mod = ob.distance_to_silhouette(m)
                 total[i] += obs_dt[c][m > 0].mean() + d_mod[fg[c]].mean()
         return total
 

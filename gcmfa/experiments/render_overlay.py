@@ -10,6 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from gcmfa.tracking.mocap import datasets
+from gcmfa.tracking.mocap.lookup import resolve_clip
+from gcmfa.tracking.observe.overlay import save_sequence_overlay
+from gcmfa.tracking.observe.render import render_sequence
+
 
 def run(
     out_dir,
@@ -29,13 +36,6 @@ def run(
       seed: noise seed.
       overlay_frames: frames of the sequence to draw (default: first, middle, last).
     """
-    import numpy as np
-
-    from gcmfa.commands.render import resolve_clip
-    from gcmfa.tracking.mocap import datasets
-    from gcmfa.tracking.observe.overlay import save_sequence_overlay
-    from gcmfa.tracking.observe.render import render_sequence
-
     out_dir = Path(out_dir)
     clip_id = resolve_clip(clip)
     motion = datasets.load_clip(clip_id)

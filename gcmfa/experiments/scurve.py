@@ -28,16 +28,24 @@ points of the absolute error $|\\hat x_{ni} - x_{ni}|$; over seeds, the mean and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
+
+from gcmfa.atomic import atomic_file
+from gcmfa.inference.fit import FIT_METHODS, FitOptions, FitOutput
+from gcmfa.inference.mappings import data_to_latent, latent_to_data
+from gcmfa.inference.selection import SearchConfig
 
 GENERATORS = ("roweis", "sklearn")
 METHODS = ("vbgcmfa", "post-coordination")
 COORDS = ("x", "height", "z")
+_SEARCH_FIELDS = {f.name for f in dataclasses.fields(SearchConfig)}
 
 
 def roweis_scurve(n: int, noise: float, seed: int = 0, height: float = 5.0):
@@ -123,50 +131,32 @@ def fit_method(
     seed: int,
     quick: bool = False,
     noise_model: str = "diagonal",
-    **kwargs,
-):
-    """Fit one method with model selection; returns a :class:`~gcmfa.inference.selection.FitOutput`."""
-    from gcmfa.inference.alignment import fit_post_coordination
-    from gcmfa.inference.selection import fit_vbgcmfa
+    **overrides,
+) -> FitOutput:
+    """Fit one method with model selection (:data:`gcmfa.inference.fit.FIT_METHODS`).
 
-    opts = dict(
-        max_components=kwargs.pop("max_components", 16),
-        max_latent_dim=kwargs.pop("max_latent_dim", 3),
-        seed=seed,
-        noise=noise_model,
-        restarts=kwargs.pop("restarts", 1),
-    )
-    # VBGCMFA initialisation (scurve-debug, measured on N=1200, noise 0.06, seeds 0-1, isotropic
-    # noise, short fits): "isomap" instead of the paper's LLE, whose d=3 embedding spreads the
-    # height over two coordinates or returns a harmonic (|Spearman| with height 0.58-0.87), so
-    # ARD kept d=3 in 4/4 runs; Isomap gives (t, height) at |Spearman| >= 0.98 and d=2 in 4/4.
-    # tries_per_parent=3: with a few components a random split direction often cuts along the
-    # flat height axis and Beal's once-per-pass rule stopped the search at S=2 (Roweis seed 1).
-    init = kwargs.pop("init", "isomap")
+    ``overrides`` name :class:`~gcmfa.inference.fit.FitOptions` or
+    :class:`~gcmfa.inference.selection.SearchConfig` fields. The experiment's own settings (S <= 16,
+    d_max = 3; for the VBGCMFA ``init="isomap"``, ``tries_per_parent=3``,
+    ``latent_source="initial"``) and why: ``docs/decisions.md``, "S-curve experiment".
+    """
+    fields = dict(max_components=16, max_latent_dim=3, seed=seed, noise=noise_model)
+    search = {}
     if method == "vbgcmfa":
-        opts.setdefault("tries_per_parent", kwargs.pop("tries_per_parent", 3))
+        fields["init"] = "isomap"
+        search.update(tries_per_parent=3, latent_source="initial")
     if quick:
-        # max_failures 12, not 4: with tries_per_parent=3, four consecutive rejections stopped
-        # Roweis seed 0 at S=5 (folded, RMSE x 0.40); 12 reach S=9, RMSE (0.053, 0.060, 0.053).
-        opts.update(max_iter=150, tol=1e-5, max_failures=12)
-    opts.update(kwargs)
-    if method == "vbgcmfa":
-        # split proposals restart q(g) from the initial coordinates (measured better on the S-curve
-        # than continuing from the converged, partly folded q(g) of the parent model)
-        opts.setdefault("latent_source", "initial")
-        return fit_vbgcmfa(x, init=init, **opts)
-    if method == "post-coordination":
-        opts.pop("latent_source", None)
-        return fit_post_coordination(x, **opts)
-    raise ValueError(f"unknown method {method!r}")
+        fields.update(max_iter=150, tol=1e-5)
+        search["max_failures"] = 12
+    for name, value in overrides.items():
+        (search if name in _SEARCH_FIELDS else fields)[name] = value
+    base = FIT_METHODS[method].search
+    options = FitOptions(**fields, search=dataclasses.replace(base, **search))
+    return FIT_METHODS[method].fit(x, options)
 
 
 def evaluate(params, noisy: np.ndarray, clean: np.ndarray) -> dict:
     """Reconstruction errors of f_g->x(f_x->g(noisy)) against the clean and the noisy points."""
-    import jax.numpy as jnp
-
-    from gcmfa.inference.mappings import data_to_latent, latent_to_data
-
     p = type(params)(*(jnp.asarray(a) for a in params))
     g = data_to_latent(p, jnp.asarray(noisy)).mean
     recon = np.asarray(latent_to_data(p, g))
@@ -284,8 +274,6 @@ def figure(arrays: dict, path: str | os.PathLike, title: str = "") -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gcmfa.atomic import atomic_file
-
     methods = [m for m in METHODS if f"{m}/params" in arrays]
     fig = plt.figure(figsize=(5 * len(methods), 9))
     t, noisy = arrays["t"], arrays["noisy"]
@@ -350,8 +338,6 @@ def run(
     ``quick`` (the demo): one seed, one generator, shorter fits. ``short_fits``: shorter fits
     (150 sweeps per re-convergence, tol 1e-5, 12 consecutive failed splits) on all the seeds and generators.
     """
-    from gcmfa.atomic import atomic_file
-
     if quick:
         generators, seeds = generators[:1], seeds[:1]
     quick = quick or short_fits

@@ -5,7 +5,7 @@ For each action of the dataset registry (:mod:`gcmfa.tracking.mocap.datasets`; t
 named in the tables):
 
 1. fit the VBGCMFA on the action's training split with model selection
-   (:func:`gcmfa.inference.selection.fit_vbgcmfa`; a subsample of the training frames, PCA
+   (:func:`gcmfa.inference.fit.fit_vbgcmfa`; a subsample of the training frames, PCA
    initialisation; the capacity of each action, ``CAPACITY``, chosen on validation clips by
    :mod:`gcmfa.experiments.table6_validation`) and learn the tracking prior (root dynamics, per-frame pose change, training
    poses) from the same training clips; both are written to ``models/<action>.npz`` and
@@ -19,11 +19,14 @@ named in the tables):
    (:func:`choose_test_clip`), because a test pose far from every training pose is a floor no latent
    prior can go below (measured, gesture tr_014: the best latent point for the true markers is
    74 mm from them, the nearest training pose 99 mm). The tables name the clip and the protocol;
-3. track it with the MHT, the APF (5 x 500) and the GPLVM-PF (500), all with the same likelihood
-   and the same start (the first frame's true state, as the paper initialises its trackers; the
-   silhouette initialisation of ``gcmfa track`` is measured separately with ``init="silhouettes"``);
+3. track it with every tracker of :mod:`gcmfa.tracking.filters.registry` (the MHT, the APF
+   (5 x 500) and the GPLVM-PF (500)), all with the same likelihood and the same start (the first
+   frame's true state, as the paper initialises its trackers; the silhouette initialisation of
+   ``gcmfa track`` is measured separately with ``init="silhouettes"``), each with its config of
+   :func:`tracker_configs`;
 4. evaluate with HumanEva's error (mean over 15 markers, mm) and time per frame (the median wall
-   time of the frames after the first two, so compilation is excluded).
+   time of the frames after the first two, so compilation is excluded); the targets compare ours
+   with each baseline (:mod:`gcmfa.experiments.table6_report`, which writes the tables and figures).
 
 ``quick`` (for ``gcmfa demo``): one action, few frames, fewer particles (the APF keeps 5 layers).
 """
@@ -38,10 +41,28 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("mht", "apf", "gplvm")
-LABELS = {"mht": "MHT (ours)", "apf": "APF", "gplvm": "GPLVM-PF"}
-TARGET_RATIO = 0.6  # the issue's target: MHT error <= 0.6 x the APF's (the paper: roughly 0.6)
-
+from gcmfa.atomic import atomic_file
+from gcmfa.errors import InputError
+from gcmfa.experiments.table6_report import (
+    format_tables,
+    ours,
+    plot_fig4,
+    save_overlay,
+    targets,
+)
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.io import save_model
+from gcmfa.tracking.evaluate import evaluate_result
+from gcmfa.tracking.filters import registry
+from gcmfa.tracking.filters.base import save_tracking_prior, tracking_prior_from_clips
+from gcmfa.tracking.filters.mht import MHTConfig
+from gcmfa.tracking.mocap.datasets import ACTIONS, action_clips, load_action, load_clip
+from gcmfa.tracking.mocap.datasets import registry as clip_registry
+from gcmfa.tracking.observe.body import check_body_variation
+from gcmfa.tracking.observe.noise import noise_params
+from gcmfa.tracking.observe.render import render_sequence
+from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
+from gcmfa.tracking.track import load_observations, track_sequence
 
 # Model capacity per action: (max components, max latent dimension, training frames), chosen
 # on validation clips, not the Table 6 clips (:mod:`gcmfa.experiments.table6_validation`,
@@ -76,31 +97,69 @@ def _settings(quick: bool) -> dict:
     return dict(actions=None, frames=200, particles=500, max_iter=200)
 
 
+# Tracker configs of the quick run that differ from the defaults. The quick APF has 200 particles
+# (2/5 of 500), so the MHT's search is cut alike: 4 modes, 32 hypotheses, 1 refined seed each.
+# Measured, walk 07_11, 12 frames: 28.4 mm at 0.041 s/frame, against 28.2 mm at 0.067 s/frame
+# with 6 modes x 2 seeds (APF: 0.058).
+QUICK_CONFIGS = {"mht": MHTConfig(max_modes=4, hypotheses_per_mode=32, seeds_per_mode=1)}
+
+
+def tracker_configs(quick: bool, particles: int, configs=None, overrides=None) -> dict:
+    """The config of every registered tracker in a Table 6 run.
+
+    Args:
+      quick: start from :data:`QUICK_CONFIGS` where it has one, else from the defaults, with
+        ``particles`` particles where the config has them.
+      particles: the particle count of the particle filters.
+      configs: tracker name -> config instance, used instead of that start.
+      overrides: tracker name -> {field: value} replaced in its config (an ablation).
+
+    Raises:
+      InputError: an unknown tracker name or config field (before any work).
+    """
+    configs, overrides = dict(configs or {}), dict(overrides or {})
+    unknown = sorted((set(configs) | set(overrides)) - set(registry.names()))
+    if unknown:
+        raise InputError(f"unknown tracker(s) {unknown}; known: {list(registry.names())}")
+    out = {}
+    for name in registry.names():
+        spec = registry.get(name)
+        fields = set(spec.config_type.__dataclass_fields__)
+        changes = dict(overrides.get(name) or {})
+        if set(changes) - fields:
+            raise InputError(
+                f"unknown {spec.config_type.__name__} field(s) {sorted(set(changes) - fields)}; "
+                f"known: {sorted(fields)}"
+            )
+        if name in configs:
+            cfg = registry.config_for(name, configs[name])
+        else:
+            cfg = QUICK_CONFIGS.get(name) if quick else None
+            cfg = registry.config_for(name, cfg, num_particles=particles)
+        out[name] = replace(cfg, **changes)
+    return out
+
+
 def action_settings(action: str, settings: dict) -> dict:
     """The settings of one action: ``settings`` with its capacity (``CAPACITY``) where unset."""
     return {**CAPACITIES[CAPACITY.get(action, "small")], **settings}
 
 
 def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
-    from gcmfa.inference.io import save_model
-    from gcmfa.inference.selection import fit_vbgcmfa
-    from gcmfa.tracking.filters.base import save_tracking_prior, tracking_prior_from_clips
-    from gcmfa.tracking.mocap.datasets import load_action
-
     train = load_action(action, "train")
     keep = [c for c, cid in enumerate(train.clip_ids) if cid not in held_out]
     rng = np.random.default_rng(seed)
     rows = np.flatnonzero(np.isin(train.clip_index, keep))
     take = np.sort(rng.choice(rows, size=min(len(rows), settings["train_frames"]), replace=False))
     tic = time.perf_counter()
-    fit = fit_vbgcmfa(
-        train.pose[take],
+    options = FitOptions(
         max_components=settings["max_components"],
         max_latent_dim=settings["max_latent_dim"],
         init="pca",
         seed=seed,
         max_iter=settings["max_iter"],
     )
+    fit = fit_vbgcmfa(train.pose[take], options)
     fit_seconds = time.perf_counter() - tic
     model_path = out / "models" / f"{action}.npz"
     fit.fitted.meta["data"] = {
@@ -149,8 +208,6 @@ def choose_test_clip(action: str):
     Returns:
       ``(ClipSpec, protocol, held_out clip ids)``.
     """
-    from gcmfa.tracking.mocap.datasets import action_clips
-
     train = action_clips(action, "train")
     subjects = {c.subject for c in train}
     test = action_clips(action, "test")
@@ -175,9 +232,6 @@ def _render_test(
     start: int = 0,
     noise: str = "realistic",
 ) -> Path:
-    from gcmfa.tracking.mocap.datasets import load_clip
-    from gcmfa.tracking.observe.render import render_sequence
-
     m = load_clip(clip.clip_id)
     take = slice(start, min(start + frames, m.pose.shape[0]))
     seq = out / "sequences" / action
@@ -204,6 +258,7 @@ def run_table6(
     init: str = "groundtruth",
     trials: int = 1,
     mht: dict | None = None,
+    configs: dict | None = None,
     body_variation: float = 0.0,
     noise: str = "realistic",
     progress: bool = True,
@@ -223,51 +278,32 @@ def run_table6(
         clips, so the table reports the mean over trials and their range).
       mht: :class:`~gcmfa.tracking.filters.mht.MHTConfig` fields to override (an ablation, e.g.
         ``{"cluster_weight": 0.0}``); unknown names are refused before any work.
+      configs: tracker name -> config instance instead of its default (or quick) one
+        (:func:`tracker_configs`; ``mht`` is applied on top).
       body_variation: render the test clips from a body whose part radii differ from the
         trackers' (:func:`~gcmfa.tracking.observe.body.vary_body`); 0: the trackers' own capsules.
       noise: the silhouette noise level of the test clips
         (:data:`~gcmfa.tracking.observe.noise.NOISE_LEVELS`; the table's is ``realistic``).
 
     Returns:
-      The JSON-able result: per action the Table 5 entry, and per method mean_mm, sd_mm,
-      seconds_per_frame, per_frame_mm; plus the settings.
+      The JSON-able result: per action the Table 5 entry, and per method (the registry's
+      names) mean_mm, sd_mm, seconds_per_frame, per_frame_mm, and the targets; plus the settings.
     """
-    from gcmfa.atomic import atomic_file
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.evaluate import evaluate_result
-    from gcmfa.tracking.filters.mht import MHTConfig
-    from gcmfa.tracking.mocap.datasets import ACTIONS, registry
-    from gcmfa.tracking.observe.body import check_body_variation
-    from gcmfa.tracking.observe.noise import noise_params
-    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
-    from gcmfa.tracking.track import load_observations, track_sequence
-
     if int(trials) < 1:
         raise InputError(f"trials must be >= 1, got {trials}")
     body_variation = check_body_variation(body_variation)  # before minutes of fitting
     noise_params(noise)  # an unknown level is refused before minutes of fitting too
     mht = dict(mht or {})
-    fields = set(MHTConfig.__dataclass_fields__)
-    if set(mht) - fields:
-        raise InputError(
-            f"unknown MHTConfig field(s) {sorted(set(mht) - fields)}; known: {sorted(fields)}"
-        )
+    st = _settings(quick)
+    cfgs = tracker_configs(quick, st["particles"], configs, {"mht": mht})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    st = _settings(quick)
     if actions is not None:
         st["actions"] = tuple(actions)
     if frames is not None:
         st["frames"] = int(frames)
     acts = st["actions"] or ACTIONS
-    reg = registry()
-    mht_cfg = MHTConfig()
-    if quick:
-        # The quick APF has 200 particles (2/5 of 500), so the MHT's search is cut alike: 4
-        # modes, 32 hypotheses, 1 refined seed each. Measured, walk 07_11, 12 frames: 28.4 mm at
-        # 0.041 s/frame, against 28.2 mm at 0.067 s/frame with 6 modes x 2 seeds (APF: 0.058).
-        mht_cfg = replace(mht_cfg, max_modes=4, hypotheses_per_mode=32, seeds_per_mode=1)
-    mht_cfg = replace(mht_cfg, **mht)
+    reg = clip_registry()
     result = {
         "settings": {
             **st,
@@ -303,7 +339,7 @@ def run_table6(
             "methods": {},
         }
         estimates = {}
-        for method in METHODS:
+        for method in registry.names():
             runs = []
             for trial in range(trials):
                 res = track_sequence(
@@ -314,8 +350,7 @@ def run_table6(
                     model_path=model_path,
                     seed=seed + trial,
                     init_from_groundtruth=(init == "groundtruth"),
-                    num_particles=st["particles"],
-                    mht_config=mht_cfg,
+                    config=cfgs[method],
                     observations=obs,
                 )
                 runs.append((res, evaluate_result(res, gt)))
@@ -329,19 +364,11 @@ def run_table6(
                     f"{e['seconds_per_frame']:.3f} s/frame",
                     flush=True,
                 )
-        m = entry["methods"]
-        entry["targets"] = {
-            "mht_le_0.6_apf": m["mht"]["mean_mm"] <= TARGET_RATIO * m["apf"]["mean_mm"],
-            "mht_lt_gplvm": m["mht"]["mean_mm"] < m["gplvm"]["mean_mm"],
-            "mht_faster_than_apf": m["mht"]["seconds_per_frame"] < m["apf"]["seconds_per_frame"],
-            "ratio_mht_apf": m["mht"]["mean_mm"] / m["apf"]["mean_mm"],
-            "ratio_mht_gplvm": m["mht"]["mean_mm"] / m["gplvm"]["mean_mm"],
-            "speedup_vs_apf": m["apf"]["seconds_per_frame"] / m["mht"]["seconds_per_frame"],
-        }
+        entry["targets"] = targets(entry["methods"])
         entry["seconds"] = time.perf_counter() - tic
         result["actions"][action] = entry
         try:
-            _overlay(out / f"overlay_{action}.png", seq, estimates["mht"], gt)
+            save_overlay(out / f"overlay_{action}.png", seq, estimates[ours()], gt)
         except Exception as err:  # a figure must not lose the numbers
             entry["overlay_error"] = str(err)
         with atomic_file(out / "table6.partial.json") as tmp:  # survives an interrupted run
@@ -356,7 +383,8 @@ def run_table6(
 
 
 def summarise_trials(runs) -> dict:
-    """One method's Table 6 entry from its trials, a list of ``(result, SequenceError)``.
+    """One method's Table 6 entry from its trials, a list of ``(TrackedSequence,
+    SequenceError)``.
 
     ``mean_mm`` is the mean over trials of the sequence means, ``sd_mm`` the mean over trials of
     the per-frame sd (the table's "(sd)"), ``trial_mean_mm`` the sequence mean of each trial,
@@ -368,125 +396,7 @@ def summarise_trials(runs) -> dict:
         "mean_mm": float(np.mean(means)),
         "sd_mm": float(np.mean([err.sd_mm for _, err in runs])),
         "trial_mean_mm": means,
-        "seconds_per_frame": float(np.median([float(r["seconds_per_frame"]) for r, _ in runs])),
-        "setup_seconds": float(runs[0][0]["setup_seconds"]),
+        "seconds_per_frame": float(np.median([float(r.seconds_per_frame) for r, _ in runs])),
+        "setup_seconds": float(runs[0][0].setup_seconds),
         "per_frame_mm": np.nanmean([err.per_frame_mm for _, err in runs], axis=0).tolist(),
     }
-
-
-def _overlay(path, seq, res, gt):
-    import jax
-    import jax.numpy as jnp
-
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics
-    from gcmfa.tracking.observe.overlay import save_sequence_overlay
-    from gcmfa.tracking.track import sequence_skeleton
-
-    skel = sequence_skeleton(gt)
-    t = res["pose"].shape[0]
-    frames = sorted({0, t // 2, t - 1})
-    fk = jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None))
-    joints = np.asarray(
-        fk(
-            jnp.asarray(res["pose"][frames], jnp.float32),
-            jnp.asarray(res["heading"][frames], jnp.float32),
-            jnp.asarray(res["pelvis"][frames], jnp.float32),
-            skel,
-        )
-    )
-    save_sequence_overlay(path, seq, frames, estimate=joints)
-
-
-def plot_fig4(path, result, floors=None):
-    """Fig. 4 analogue: each method's error against frame, one panel per action.
-
-    ``floors`` (optional, action -> per-frame mm): the best latent point of each frame
-    (:mod:`gcmfa.experiments.latent_floor`), drawn dashed with the target 0.6 x the APF's mean.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from gcmfa.atomic import atomic_file
-
-    acts = list(result["actions"])
-    fig, axes = plt.subplots(1, len(acts), figsize=(4 * len(acts), 3), squeeze=False)
-    for ax, a in zip(axes[0], acts, strict=True):
-        for method in METHODS:
-            e = result["actions"][a]["methods"][method]["per_frame_mm"]
-            ax.plot(e, label=LABELS[method])
-        if floors is not None and a in floors:
-            ax.plot(floors[a], "k--", lw=1, label="best latent point (floor)")
-            apf = result["actions"][a]["methods"]["apf"]["mean_mm"]
-            ax.axhline(
-                TARGET_RATIO * apf, color="grey", lw=1, ls=":", label="target 0.6 x APF mean"
-            )
-        ax.set_title(a)
-        ax.set_xlabel("frame")
-        ax.set_ylabel("mean 3D error (mm)")
-    axes[0][0].legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_file(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-
-
-def _cell(m: dict) -> str:
-    text = f"{m['mean_mm']:.1f} ({m['sd_mm']:.1f})"
-    trials = m.get("trial_mean_mm", [])
-    if len(trials) > 1:
-        text += f" [{min(trials):.0f}-{max(trials):.0f}]"
-    return text
-
-
-def format_tables(result: dict) -> str:
-    """Table 6 and Table 5 analogues as markdown."""
-    lines = [
-        "Table 6 analogue: mean (sd) 3D error in mm over 15 markers; seconds per frame"
-        + (
-            f"; mean over {result['settings']['trials']} tracker seeds [min-max of their means]"
-            if result["settings"].get("trials", 1) > 1
-            else ""
-        ),
-        "",
-        "| action (test clip) | APF | GPLVM-PF | MHT (ours) | s/frame APF | s/frame GPLVM-PF "
-        "| s/frame MHT | MHT/APF | MHT/GPLVM |",
-        "|" + "---|" * 9,
-    ]
-    for a, e in result["actions"].items():
-        m = e["methods"]
-        cells = [_cell(m[k]) for k in ("apf", "gplvm", "mht")]
-        secs = [f"{m[k]['seconds_per_frame']:.3f}" for k in ("apf", "gplvm", "mht")]
-        t = e["targets"]
-        lines.append(
-            f"| {a} ({e['test_clip']}, {e.get('protocol', '')}) | "
-            + " | ".join(cells + secs)
-            + f" | {t['ratio_mht_apf']:.2f} | {t['ratio_mht_gplvm']:.2f} |"
-        )
-    s = result["settings"]
-    lines += [
-        "",
-        f"settings: {s['frames']} frames, {s.get('noise', 'realistic')} noise, init={s['init']}, "
-        f"particles={s['particles']}, seed={s['seed']}, trials={s.get('trials', 1)}, "
-        f"quick={s['quick']}"
-        + (f", MHT overrides {s['mht']}" if s.get("mht") else "")
-        + (
-            f", rendered body radii varied (log sd {s['body_variation']})"
-            if s.get("body_variation")
-            else ""
-        ),
-        "",
-        "Table 5 analogue: components S and latent dimension d chosen per action",
-        "",
-        "| action | S | d | caps (S / d) | training frames | fit seconds | stand-in note |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for a, e in result["actions"].items():
-        t5 = e["table5"]
-        caps = f"{t5.get('max_components', '?')} / {t5.get('max_latent_dim', '?')}"
-        lines.append(
-            f"| {a} | {t5['num_components']} | {t5['latent_dim']} | {caps} | "
-            f"{t5['train_frames']} | {t5['fit_seconds']:.1f} | {e['note']} |"
-        )
-    return "\n".join(lines)

@@ -27,7 +27,22 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmfa.atomic import atomic_file
+from gcmfa.errors import InputError
 from gcmfa.experiments.latent_floor import round_trip_mm
+from gcmfa.experiments.table6 import (
+    CAPACITIES,
+    _fit_action,
+    _render_test,
+    _settings,
+    choose_test_clip,
+    summarise_trials,
+)
+from gcmfa.experiments.table6_report import ours
+from gcmfa.tracking.evaluate import evaluate_result
+from gcmfa.tracking.mocap.datasets import all_clips
+from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
+from gcmfa.tracking.track import load_observations, sequence_skeleton, track_sequence
 
 # action -> (clip id, first frame at 60 Hz, training clip ids to hold out of the fit)
 VALIDATION_CLIPS = {
@@ -51,23 +66,8 @@ def run_validation(
     Returns:
       ``{"settings": ..., "actions": {action: {"clip", "capacities": {name: {"num_components",
       "latent_dim", "fit_seconds", "round_trip_mm", "mht_mm" (per trial), "mean_mm",
-      "seconds_per_frame"}}, "chosen"}}}``.
+      "seconds_per_frame"}}, "chosen"}}}``; the MHT is ours of the tracker registry.
     """
-    from gcmfa.atomic import atomic_file
-    from gcmfa.errors import InputError
-    from gcmfa.experiments.table6 import (
-        CAPACITIES,
-        _fit_action,
-        _render_test,
-        _settings,
-        choose_test_clip,
-        summarise_trials,
-    )
-    from gcmfa.tracking.evaluate import evaluate_result
-    from gcmfa.tracking.mocap.datasets import all_clips
-    from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
-    from gcmfa.tracking.track import load_observations, sequence_skeleton, track_sequence
-
     acts = tuple(actions or VALIDATION_CLIPS)
     unknown = sorted(set(acts) - set(VALIDATION_CLIPS))
     if unknown:  # before minutes of fitting, and before any folder is made
@@ -101,7 +101,7 @@ def run_validation(
                 res = track_sequence(
                     params,
                     seq,
-                    "mht",
+                    ours(),
                     prior,
                     model_path=model_path,
                     seed=seed + trial,

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 
-from gcmfa.inference import cavi
+from gcmfa.inference import cavi, cavi_driver
 from gcmfa.inference.posterior import (
     LocalPosterior,
     Posterior,
@@ -64,7 +64,7 @@ def make_problem(
     resp = np.zeros((num_data, config.num_components))
     resp[:, active] = rng.dirichlet(np.ones(num_active), size=num_data)
     latent_mean = rng.normal(size=(num_data, config.latent_dim)) * active_dims
-    state = cavi.init_state(
+    state = cavi_driver.init_state(
         x,
         config,
         prior,

@@ -17,7 +17,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from sklearn.decomposition import PCA, FactorAnalysis  # noqa: E402
 
-from gcmfa.inference import cavi  # noqa: E402
+from gcmfa.inference import cavi_driver  # noqa: E402
 from gcmfa.inference.posterior import posterior_means  # noqa: E402
 from gcmfa.models.priors import GammaPrior, default_prior  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
@@ -42,8 +42,8 @@ def test_single_component_matches_sklearn_factor_analysis():
     z = PCA(latent_dim).fit_transform(x)
     z /= z.std(axis=0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", cavi.ConvergenceWarning)
-        state, trace = cavi.fit_cavi(
+        warnings.simplefilter("ignore", cavi_driver.ConvergenceWarning)
+        state, trace = cavi_driver.fit_cavi(
             x,
             GCMFAConfig(1, latent_dim, obs_dim),
             prior,

@@ -16,7 +16,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from _cavi_testutils import CAPACITY, make_problem  # noqa: E402
 
-from gcmfa.inference import cavi  # noqa: E402
+from gcmfa.inference import cavi_driver  # noqa: E402
 from gcmfa.models.priors import default_prior  # noqa: E402
 
 SWEEPS = 15
@@ -24,8 +24,8 @@ SWEEPS = 15
 
 def _fit(x, prior, init):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", cavi.ConvergenceWarning)
-        return cavi.fit_cavi(
+        warnings.simplefilter("ignore", cavi_driver.ConvergenceWarning)
+        return cavi_driver.fit_cavi(
             x, CAPACITY, prior, init, max_iter=SWEEPS, tol=0.0, dtype=jnp.float64, progress=False
         )
 
@@ -43,7 +43,7 @@ def test_translation_shifts_only_the_means(base):
     x2 = x + shift
     prior2 = default_prior(x2, CAPACITY.latent_dim, dtype=jnp.float64)
     np.testing.assert_allclose(prior2.means.mean, prior.means.mean + shift, rtol=1e-12)
-    init2 = cavi.init_state(
+    init2 = cavi_driver.init_state(
         x2,
         CAPACITY,
         prior2,

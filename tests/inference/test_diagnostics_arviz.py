@@ -10,7 +10,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from gcmfa.inference import diagnostics, svi  # noqa: E402
+from gcmfa.inference import diagnostics, guide_params  # noqa: E402
 from gcmfa.models.priors import default_prior  # noqa: E402
 from gcmfa.models.synthetic import random_params, sample_gcmfa  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
@@ -24,7 +24,7 @@ def meanfield_params():
     truth = random_params(jax.random.PRNGKey(0), config, dtype=jnp.float64)
     x, _, _ = sample_gcmfa(jax.random.PRNGKey(1), truth, 60)
     prior = default_prior(x, 2, dtype=jnp.float64)
-    return svi.init_guide_params(jax.random.PRNGKey(2), x, config, prior), config
+    return guide_params.init_guide_params(jax.random.PRNGKey(2), x, config, prior), config
 
 
 def test_meanfield_params_to_inference_data(meanfield_params):
@@ -82,7 +82,7 @@ def test_meanfield_params_to_inference_data(meanfield_params):
 
 def test_cavi_posterior_coords_follow_active_masks(meanfield_params):
     params, _ = meanfield_params
-    post = svi.svi_params_to_posterior(params)
+    post = guide_params.svi_params_to_posterior(params)
     post = post._replace(
         active=jnp.array([True, False, True]), active_dims=jnp.array([False, True])
     )

@@ -24,6 +24,7 @@ from numpyro.infer.util import log_density  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from gcmfa.inference import elbo as E  # noqa: E402
+from gcmfa.inference import expectations  # noqa: E402
 from gcmfa.inference.posterior import QDirichlet, QGamma, QGaussian, QRowGaussian  # noqa: E402
 from gcmfa.models.gcmfa import gcmfa_model  # noqa: E402
 from gcmfa.models.types import GCMFAConfig  # noqa: E402
@@ -105,7 +106,7 @@ def test_local_part_matches_quadrature_at_fixed_parameters(problem):
     x, prior, state = problem
     post = _point_posterior(state)
     local = state.local
-    loglik, latent_ll = jax.jit(E.expected_log_terms)(post, local, x)
+    loglik, latent_ll = jax.jit(expectations.expected_log_terms)(post, local, x)
     log_w = jnp.log(post.weights.concentration / jnp.sum(post.weights.concentration[:2]))
     r = np.asarray(local.resp)
     d_act = 2

@@ -1,20 +1,17 @@
-"""Merge moves of model selection (SMEM-style, ``select_structure(merge_tries=...)``): the proposal,
+"""Merge moves of model selection (SMEM-style, ``SearchConfig(merge_tries=...)``): the proposal,
 the two merge criteria, and the acceptance rule (a merge is kept iff F rose). The audit of merges
 inside a whole selection run is in test_selection.py (the recovery fit has them on by default)."""
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.inference.selection import (
-    Fit,
-    GCMFABackend,
-    VBMFABackend,
-    _merge_pass,
-    merge_components,
-)
+from gcmfa.inference.backends import Fit, GCMFABackend, VBMFABackend
+from gcmfa.inference.proposals import merge_components
+from gcmfa.inference.selection import BEAL_SEARCH, _Search
 from gcmfa.models.types import GCMFAConfig
 
 jax.config.update("jax_enable_x64", True)
@@ -85,21 +82,17 @@ def test_merge_pass_rejoins_a_plane_cut_in_two():
     )
     resp = jnp.concatenate([_hard((uv[:, 0] > 0.5).astype(int), 2), jnp.zeros((len(x), 1))], 1)
     fit = backend.fit(resp, jnp.asarray(uv - 0.5), None, jnp.array([True, True, False]), None)
-    history, sweeps = [], [0]
-    merged, tried, accepted = _merge_pass(
-        backend, fit, 2, lambda f: backend.latent(f), 1.0, history, sweeps, history.append
-    )
-    assert accepted and tried == 1
+    search = _Search(backend, replace(BEAL_SEARCH, merge_tries=2), jnp.asarray(uv - 0.5), None)
+    merged, accepted = search.merge_pass(fit)
+    assert accepted and search.merges_tried == 1
     assert backend.active(merged).sum() == 1
     assert merged.elbo > fit.elbo
-    (rec,) = history
+    (rec,) = search.history
     assert rec.proposal == "merge" and rec.accepted
     assert rec.elbo_before == fit.elbo and rec.elbo_after == merged.elbo
     # nothing left to merge: the pass tries nothing and keeps the fit
-    again, tried, accepted = _merge_pass(
-        backend, merged, 2, lambda f: backend.latent(f), 1.0, history, sweeps, history.append
-    )
-    assert again is merged and tried == 0 and not accepted
+    again, accepted = search.merge_pass(merged)
+    assert again is merged and search.merges_tried == 1 and not accepted
 
 
 class _CountingBackend:
@@ -172,10 +165,9 @@ def test_split_and_merge_keeps_the_best_candidate():
     labels = np.where(be.cluster < 2, 0, np.where(np.asarray(be.x)[:, 1] > 0, 1, 2))
     fit = be.fit(_hard(labels, 4), active=np.array([True, True, True, False]))
     assert fit.elbo == -100 - 10 + 45
-    history = []
-    new, tried, accepted = _merge_pass(
-        be, fit, 3, lambda f: (None, None), 1.0, history, [0], history.append
-    )
+    search = _Search(be, replace(BEAL_SEARCH, merge_tries=3), None, None)
+    new, accepted = search.merge_pass(fit)
+    history, tried = search.history, search.merges_tried
     assert accepted
     kinds = [r.proposal for r in history]
     assert kinds == ["merge", "split-merge"]  # the lone merge lost F, then one split-merge kept

@@ -9,7 +9,7 @@ number (F was NaN, and the split search stopped at S = 1, on a 2000-frame walk f
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.inference.selection import fit_vbgcmfa
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
 
 
 def test_collinear_columns_in_float32_keep_a_finite_bound():
@@ -19,7 +19,8 @@ def test_collinear_columns_in_float32_keep_a_finite_bound():
     x = (np.concatenate([z[:, :1], z[:, :1], z[:, 1:2], z[:, 1:2], z[:, 2:]], 1) + 1.2).astype(
         np.float32
     )
-    fit = fit_vbgcmfa(x, components=1, latent_dim=3, init="pca", max_iter=300, dtype=jnp.float32)
+    options = FitOptions(components=1, latent_dim=3, init="pca", max_iter=300, dtype=jnp.float32)
+    fit = fit_vbgcmfa(x, options)
     psi = np.asarray(fit.fitted.params.noise_variances)
     assert np.isfinite(fit.fitted.meta["elbo"])
     assert np.all(psi > 0), psi

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from gcmfa.experiments import scurve as S
+from gcmfa.inference.fit import FitOptions, fit_post_coordination, fit_vbgcmfa
 
 jax.config.update("jax_enable_x64", True)
 SIGMA = 0.06
@@ -50,18 +51,10 @@ def test_post_coordination_reconstructs_better_than_pca():
 
     Isotropic noise (the S-curve's own): a diagonal Psi absorbs the axis-aligned height (report).
     """
-    from gcmfa.inference.alignment import fit_post_coordination
-
     noisy, clean, _ = S.make_data("sklearn", 400, SIGMA, seed=0)
-    out = fit_post_coordination(
-        noisy,
-        components=8,
-        latent_dim=2,
-        dtype=jnp.float64,
-        noise="isotropic",
-        max_iter=200,
-        tol=1e-6,
-    )
+    options = FitOptions(components=8, latent_dim=2, dtype=jnp.float64, noise="isotropic",
+                         max_iter=200, tol=1e-6)  # fmt: skip
+    out = fit_post_coordination(noisy, options)
     ev = S.evaluate(out.fitted.params, noisy, clean)
     assert ev["vs_noisy"]["overall_rmse"] < 0.5 * _pca_rmse(noisy)
 
@@ -69,20 +62,10 @@ def test_post_coordination_reconstructs_better_than_pca():
 @pytest.mark.slow
 def test_vbgcmfa_small_fit_reconstructs_better_than_pca():
     """A small VBGCMFA fit (LLE init, S = 8, d = 2) reconstructs better than 2-D PCA."""
-    from gcmfa.inference.selection import fit_vbgcmfa
-
     noisy, clean, _ = S.make_data("sklearn", 400, SIGMA, seed=0)
-    out = fit_vbgcmfa(
-        noisy,
-        components=8,
-        latent_dim=2,
-        init="lle",
-        eigen_solver="dense",
-        dtype=jnp.float64,
-        max_iter=150,
-        tol=1e-6,
-        noise="isotropic",
-    )
+    options = FitOptions(components=8, latent_dim=2, init="lle", eigen_solver="dense",
+                         dtype=jnp.float64, max_iter=150, tol=1e-6, noise="isotropic")  # fmt: skip
+    out = fit_vbgcmfa(noisy, options)
     ev = S.evaluate(out.fitted.params, noisy, clean)
     assert ev["vs_noisy"]["overall_rmse"] < 0.5 * _pca_rmse(noisy)
 

@@ -1,6 +1,8 @@
 """Model selection: pure split/prune proposals, the parent draw, the audit trail, and recovery of
 S = 3, d = 2 from data of a known GCMFA (D = 10), started at S = 1 with d_max = 5."""
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,12 +10,9 @@ import pytest
 from scipy.linalg import subspace_angles
 from sklearn.metrics import adjusted_rand_score
 
-from gcmfa.inference.selection import (
-    choose_parent,
-    fit_vbgcmfa,
-    prune_components,
-    split_component,
-)
+from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
+from gcmfa.inference.proposals import choose_parent, prune_components, split_component
+from gcmfa.inference.selection import VBGCMFA_SEARCH
 from gcmfa.models.synthetic import random_params, sample_gcmfa
 from gcmfa.models.types import GCMFAConfig
 
@@ -62,8 +61,7 @@ def test_choose_parent_follows_exp_minus_omega_f():
 def recovery():
     true = random_params(jax.random.PRNGKey(0), GCMFAConfig(3, 2, 10), dtype=jnp.float64)
     x, _, s = sample_gcmfa(jax.random.PRNGKey(1), true, 450)
-    out = fit_vbgcmfa(
-        np.asarray(x),
+    options = FitOptions(
         max_components=5,
         max_latent_dim=5,
         init="pca",
@@ -71,8 +69,9 @@ def recovery():
         dtype=jnp.float64,
         max_iter=200,
         tol=1e-5,
-        max_failures=4,
+        search=replace(VBGCMFA_SEARCH, max_failures=4),
     )
+    out = fit_vbgcmfa(np.asarray(x), options)
     return true, np.asarray(x), np.asarray(s), out
 
 
@@ -167,11 +166,11 @@ def test_split_along_a_principal_axis():
 
 def test_restarts_keep_the_highest_bound(recovery):
     true, x, _, _ = recovery
-    kw = dict(max_components=4, max_latent_dim=3, init="pca", dtype=jnp.float64, max_iter=60,
-              tol=1e-4, max_failures=2)  # fmt: skip
-    one = [fit_vbgcmfa(x, seed=s, **kw).summary["elbo"] for s in (5, 6)]
-    best = fit_vbgcmfa(x, seed=5, restarts=2, **kw)
+    base = FitOptions(max_components=4, max_latent_dim=3, init="pca", dtype=jnp.float64,
+                      max_iter=60, tol=1e-4, search=replace(VBGCMFA_SEARCH, max_failures=2))  # fmt: skip
+    one = [fit_vbgcmfa(x, replace(base, seed=s)).summary["elbo"] for s in (5, 6)]
+    best = fit_vbgcmfa(x, replace(base, seed=5, restarts=2))
     np.testing.assert_allclose(best.fitted.meta["restarts"]["elbo"], one, rtol=1e-9)
     assert best.summary["elbo"] == max(one)
     with pytest.raises(ValueError, match="restarts"):
-        fit_vbgcmfa(x, restarts=0, **kw)
+        replace(base, restarts=0)

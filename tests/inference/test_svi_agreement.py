@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 import numpyro.distributions as dist  # noqa: E402
 import pytest  # noqa: E402
 
-from gcmfa.inference import cavi, initialise, svi  # noqa: E402
+from gcmfa.inference import cavi_driver, guide_params, guides, initialise, svi  # noqa: E402
 from gcmfa.inference.posterior import posterior_means  # noqa: E402
 from gcmfa.models.priors import LogNormalPrior, default_prior  # noqa: E402
 from gcmfa.models.synthetic import random_params, sample_gcmfa  # noqa: E402
@@ -53,8 +53,8 @@ def _fit_cavi(x, config, prior, max_iter, tol=1e-9):
     )
     with warnings.catch_warnings():
         # a capped number of sweeps is intended here (the early state is deliberately unconverged)
-        warnings.simplefilter("ignore", cavi.ConvergenceWarning)
-        return cavi.fit_cavi(
+        warnings.simplefilter("ignore", cavi_driver.ConvergenceWarning)
+        return cavi_driver.fit_cavi(
             x,
             config,
             prior,
@@ -78,8 +78,8 @@ def two_components():
 def test_mc_elbo_at_cavi_equals_bound(two_components):
     x, config, prior, state, trace, _, _ = two_components
     f = float(trace[-1])
-    params = svi.guide_params_from_cavi(state)
-    cfg = svi.compact_config(state)
+    params = guide_params.guide_params_from_cavi(state)
+    cfg = guide_params.compact_config(state)
     assert cfg == config
     mean, se, values = svi.mc_elbo(
         jax.random.PRNGKey(10), params, x, cfg, prior, num_particles=100, num_keys=5
@@ -100,7 +100,7 @@ def test_mc_elbo_at_cavi_equals_bound(two_components):
 def test_svi_from_cavi_does_not_improve(two_components):
     x, config, prior, state, trace, early, early_trace = two_components
     key = jax.random.PRNGKey(11)
-    start = svi.guide_params_from_cavi(state)
+    start = guide_params.guide_params_from_cavi(state)
     _, _, v0 = svi.mc_elbo(key, start, x, config, prior, num_particles=100, num_keys=5)
     params, elbo_trace, times = svi.fit_svi(
         jax.random.PRNGKey(3), x, config, prior, num_steps=150, lr=1e-3, init=state
@@ -114,7 +114,7 @@ def test_svi_from_cavi_does_not_improve(two_components):
     assert diff.mean() < 3 * diff_se + 1e-6 * abs(trace[-1])
 
     # control: from an unconverged CAVI state (2 sweeps) the same SVI run does improve
-    e0 = svi.guide_params_from_cavi(early)
+    e0 = guide_params.guide_params_from_cavi(early)
     _, _, w0 = svi.mc_elbo(key, e0, x, config, prior, num_particles=100, num_keys=5)
     eparams, _, _ = svi.fit_svi(
         jax.random.PRNGKey(3), x, config, prior, num_steps=150, lr=1e-3, init=early
@@ -148,7 +148,7 @@ def _s1_agreement(num_data, num_steps):
         chunk_size=500,
     )
     cov_c, mean_c, prec_c = _identifiable(state.posterior)
-    cov_s, mean_s, prec_s = _identifiable(svi.svi_params_to_posterior(params))
+    cov_s, mean_s, prec_s = _identifiable(guide_params.svi_params_to_posterior(params))
     scale = np.sqrt(np.trace(np.asarray(cov_c)) / cov_c.shape[0])
     cov_err = float(np.linalg.norm(cov_s - cov_c) / np.linalg.norm(cov_c))
     mean_err = float(np.max(np.abs(mean_s - mean_c)) / scale)
@@ -183,7 +183,7 @@ def test_nonconjugate_prior_svi_runs_and_cavi_refuses():
     prior = prior._replace(
         ard=LogNormalPrior(loc=jnp.asarray(0.0, F64), scale=jnp.asarray(1.0, F64))
     )
-    assert "ard_precision" not in svi.analytic_kl_sites(prior, config)
+    assert "ard_precision" not in guides.analytic_kl_sites(prior, config)
     params, elbo_trace, _ = svi.fit_svi(
         jax.random.PRNGKey(6), x, config, prior, num_steps=60, lr=0.02
     )
@@ -194,7 +194,7 @@ def test_nonconjugate_prior_svi_runs_and_cavi_refuses():
         np.asarray(x), capacity=1, latent_dim=2, num_components=1, method="pca"
     )
     with pytest.raises(NotImplementedError, match="LogNormalPrior"):
-        cavi.fit_cavi(x, config, prior, (init.resp, init.latent_mean), dtype=F64, progress=False)
+        cavi_driver.fit_cavi(x, config, prior, (init.resp, init.latent_mean), dtype=F64, progress=False)
 
 
 class _TruncatedNormalPrior(NamedTuple):
@@ -243,11 +243,11 @@ def test_prior_with_parameter_dependent_support_fits_with_either_guide(guide):
 
 def test_guide_params_round_trip(two_components):
     _, _, _, state, _, _, _ = two_components
-    params = svi.guide_params_from_cavi(state)
-    post = svi.svi_params_to_posterior(params)
+    params = guide_params.guide_params_from_cavi(state)
+    post = guide_params.svi_params_to_posterior(params)
     np.testing.assert_allclose(post.loadings.cov, state.posterior.loadings.cov, atol=1e-9)
     np.testing.assert_allclose(post.loadings.mean, state.posterior.loadings.mean)
     np.testing.assert_allclose(post.centres.cov, state.posterior.centres.cov, atol=1e-9)
-    local = svi.svi_params_to_local(params)
+    local = guide_params.svi_params_to_local(params)
     np.testing.assert_allclose(local.latent_cov, state.local.latent_cov, atol=1e-9)
     np.testing.assert_allclose(local.resp, state.local.resp, atol=1e-12)

@@ -1,5 +1,7 @@
 """Beal's VBMFA (post-coordination step 1): monotone bound, FA oracle, births and deaths."""
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,8 +10,9 @@ from sklearn.decomposition import FactorAnalysis
 from sklearn.metrics import adjusted_rand_score
 
 from gcmfa.inference import vbmfa as V
+from gcmfa.inference.backends import VBMFABackend
 from gcmfa.inference.initialise import kmeans_responsibilities
-from gcmfa.inference.selection import VBMFABackend, select_structure
+from gcmfa.inference.selection import BEAL_SEARCH, select_structure
 from gcmfa.models.priors import default_prior
 from gcmfa.models.synthetic import random_params, sample_gcmfa
 from gcmfa.models.types import GCMFAConfig
@@ -83,7 +86,8 @@ def test_birth_and_death_select_three_components(data):
     x, s = data
     backend = VBMFABackend(x, GCMFAConfig(K, D_MAX, D), max_iter=300, tol=1e-7)
     resp0 = kmeans_responsibilities(x, 1, K)
-    res = select_structure(backend, resp0, None, key=jax.random.PRNGKey(0), max_failures=6)
+    search = replace(BEAL_SEARCH, max_failures=6)
+    res = select_structure(backend, resp0, None, search, key=jax.random.PRNGKey(0))
     assert res.num_components == 3
     labels = np.asarray(backend.resp(res.fit)).argmax(1)
     assert adjusted_rand_score(s, labels) >= 0.95

@@ -146,3 +146,18 @@ def test_layout_is_consistent():
     assert sum(e["kind"] == "hinge" for e in js) == 4
     assert S.MARKER_NAMES[:2] == ("thorax", "pelvis") and S.MARKER_NAMES[-1] == "head"
     assert len(S.SEGMENTS) == 13 and S.JOINT_NAMES[:15] == S.MARKER_NAMES
+
+
+def test_axis_angle_and_bone_lengths():
+    rng = np.random.default_rng(3)
+    r = _random_rotvecs(rng, 50)
+    angle = np.linalg.norm(r, axis=1)
+    R = K.axis_angle_to_matrix_np(r / angle[:, None], angle)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(r).as_matrix(), atol=1e-12)
+    sk = S.default_skeleton(jnp.float64)
+    lengths = K.bone_lengths(sk)
+    assert tuple(lengths) == S.SEGMENT_NAMES
+    # the shin runs knee -> ankle: the ankle's point offset in the shin's frame
+    ankle = np.asarray(sk.point_offsets)[S.JOINT_NAMES.index("l_ankle")]
+    assert lengths["l_shin"] == pytest.approx(np.linalg.norm(ankle))
+    assert 1.0e2 < min(lengths.values()) and max(lengths.values()) < 6.0e2

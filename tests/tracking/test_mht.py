@@ -10,6 +10,7 @@ from toy_tracking import toy_log_lik, toy_problem
 
 from gcmfa.tracking.filters.base import run_tracker
 from gcmfa.tracking.filters.mht import MHTConfig, MultipleHypothesisTracker
+from gcmfa.tracking.filters.mht_search import Candidates, Pieces, Search, merge_prune, search_pieces
 
 CFG = replace(MHTConfig(), max_modes=4, hypotheses_per_mode=24, opt_steps=6)
 
@@ -39,10 +40,9 @@ def test_mht_tracks_toy_with_missing_frames(toy):
 
 def test_local_optimisation_never_decreases_objective(toy):
     mht, params, obs, start, _ = toy
-    state, _ = mht.init(jax.random.PRNGKey(0), obs[0], start)
+    state, _, _ = mht.init(jax.random.PRNGKey(0), obs[0], start)
     for t in range(1, 4):
-        state, _ = mht.step(jax.random.PRNGKey(t), state, obs[t])
-        info = mht.last_info
+        state, _, info = mht.step(jax.random.PRNGKey(t), state, obs[t])
         before, after = np.asarray(info.objective_before), np.asarray(info.objective_after)
         ok = np.isfinite(before)
         assert np.all(after[ok] >= before[ok] - 1e-6)
@@ -67,7 +67,7 @@ def test_merge_and_prune_rules(toy):
     logw = jnp.log(jnp.asarray([0.5, 0.2, 0.3, 1e-6, 0.0]))
     logw = logw.at[4].set(-jnp.inf)
     cov = jnp.zeros((5, params.latent_dim, params.latent_dim))
-    st = mht._merge_prune(z, scale, logw, z, cov)
+    st = merge_prune(Candidates(z, scale, logw, z, cov), mht.config)
     w = np.exp(np.asarray(st.log_weight))
     active = np.isfinite(np.asarray(st.log_weight))
     assert active.sum() == 2
@@ -101,7 +101,7 @@ def test_mht_stays_on_a_clean_training_clip(clean_training_sequence):
         "mht",
         walk_prior(),
         init_from_groundtruth=True,
-        mht_config=cfg,
+        config=cfg,
     )
     err = evaluate_result(res, read_groundtruth(clean_training_sequence))
     assert err.mean_mm < 60.0, err.per_frame_mm
@@ -172,19 +172,23 @@ def test_cluster_refine_keeps_the_heaviest_pieces(toy):
     log_w = jnp.asarray([-3.0, -np.inf, -2.0, -1.0])
     parents = pred.at[:, 2].set(jnp.arange(4.0))  # tags: which piece a candidate came from
     key = jax.random.PRNGKey(0)
-    args = (key, pred, spread, log_w, parents, obs[0], 8, 1, False)
-    (z, _, _, parent, _), _ = mht._candidates(*args, num_keep=1)
-    assert z.shape[0] == 1 and float(parent[0, 2]) == 2.0
-    # num_keep = all pieces changes nothing; with one seed per piece a candidate's weight is
+    pieces = Pieces(pred, spread, log_w, parents)
+
+    def search(keep):
+        cands, _ = search_pieces(key, pieces, obs[0], Search(8, 1, False, keep), mht._score, CFG)
+        return cands
+
+    one = search(1)
+    assert one.z.shape[0] == 1 and float(one.parent[0, 2]) == 2.0
+    # keep = all pieces changes nothing; with one seed per piece a candidate's weight is
     # its piece's w_k E_k, so the two kept are the two heaviest of the full set, weights kept
-    (_, _, w_all, p_all, _), _ = mht._candidates(*args, num_keep=None)
-    (_, _, w4, p4, _), _ = mht._candidates(*args, num_keep=4)
-    np.testing.assert_allclose(np.asarray(w4), np.asarray(w_all))
-    np.testing.assert_array_equal(np.asarray(p4), np.asarray(p_all))
-    (_, _, w2, parent2, _), _ = mht._candidates(*args, num_keep=2)
-    tags = np.asarray(parent2[:, 2]).astype(int)
-    assert sorted(tags.tolist()) == sorted(np.argsort(-np.asarray(w_all))[:2].tolist())
-    np.testing.assert_allclose(np.asarray(w2), np.asarray(w_all)[tags], rtol=1e-5)
+    every, four = search(None), search(4)
+    np.testing.assert_allclose(np.asarray(four.log_w), np.asarray(every.log_w))
+    np.testing.assert_array_equal(np.asarray(four.parent), np.asarray(every.parent))
+    two = search(2)
+    tags = np.asarray(two.parent[:, 2]).astype(int)
+    assert sorted(tags.tolist()) == sorted(np.argsort(-np.asarray(every.log_w))[:2].tolist())
+    np.testing.assert_allclose(np.asarray(two.log_w), np.asarray(every.log_w)[tags], rtol=1e-5)
 
 
 def test_cluster_weight_is_validated(toy):

@@ -1,11 +1,12 @@
-"""run_tracker: frames are streamed (one held at a time), bad streams are refused in one line."""
+"""run_tracker: frames are streamed (one held at a time), bad streams are refused in one line, the
+trackers' diagnostics are collected; the shared frame shell predicts when a frame is missing."""
 
 import jax
 import numpy as np
 import pytest
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.filters.base import TrackEstimate, run_tracker
+from gcmfa.tracking.filters.base import TrackerShell, TrackEstimate, TrackStep, run_tracker
 
 
 class _Recorder:
@@ -20,11 +21,11 @@ class _Recorder:
 
     def init(self, key, obs, start):
         self.log.append(("init", obs))
-        return 0, self._est(obs)
+        return TrackStep(0, self._est(obs), ("info", obs))
 
     def step(self, key, state, obs):
         self.log.append(("step", obs))
-        return state + 1, self._est(obs)
+        return TrackStep(state + 1, self._est(obs), None if obs is None else ("info", obs))
 
 
 def _frames(log, values):
@@ -49,6 +50,7 @@ def test_frames_are_read_one_at_a_time():
     ]
     np.testing.assert_array_equal(res.pose[:, 0], [0, 1, -1, 3])
     np.testing.assert_array_equal(res.observed, [True, True, False, True])
+    assert res.info == (("info", 0), ("info", 1), None, ("info", 3))
 
 
 def test_empty_or_unusable_first_frame_refused():
@@ -60,3 +62,23 @@ def test_empty_or_unusable_first_frame_refused():
     start = TrackEstimate(np.zeros(3), np.asarray(0.0), np.zeros(3))
     res = run_tracker(_Recorder([]), iter([None, 1]), jax.random.PRNGKey(0), start)
     np.testing.assert_array_equal(res.observed, [False, True])
+
+
+def test_the_shell_predicts_without_a_silhouette_and_updates_with_one():
+    calls = []
+
+    def predict(state):
+        calls.append("predict")
+        return state, TrackEstimate(np.zeros(3), np.asarray(0.0), np.zeros(3))
+
+    def update(key, state, obs):
+        calls.append(("update", obs))
+        return state + obs, TrackEstimate(np.ones(3), np.asarray(0.0), np.zeros(3)), "info"
+
+    shell = TrackerShell(predict, update)
+    key = jax.random.PRNGKey(0)
+    held = shell.step(key, 1, None)
+    assert isinstance(held, TrackStep) and held.state == 1 and held.info is None
+    step = shell.step(key, 1, 2)
+    assert isinstance(step, TrackStep) and step.state == 3 and step.info == "info"
+    assert calls == ["predict", ("update", 2)]

@@ -1,18 +1,28 @@
 """The Table 6 experiment's bookkeeping: trials are summarised and printed as documented."""
 
+from types import SimpleNamespace
+
 import cv2
 import numpy as np
 import pytest
 
 from gcmfa.errors import InputError
-from gcmfa.experiments.table6 import format_tables, run_table6, summarise_trials
+from gcmfa.experiments.table6 import (
+    QUICK_CONFIGS,
+    run_table6,
+    summarise_trials,
+    tracker_configs,
+)
+from gcmfa.experiments.table6_report import format_tables, targets
 from gcmfa.tracking.evaluate import SequenceError
+from gcmfa.tracking.filters.apf import APFConfig
+from gcmfa.tracking.filters.mht import MHTConfig
 
 
 def _run(per_frame, spf):
     e = np.asarray(per_frame, float)
     err = SequenceError(e, float(np.nanmean(e)), float(np.nanstd(e)), np.arange(len(e)))
-    return {"seconds_per_frame": spf, "setup_seconds": 1.0}, err
+    return SimpleNamespace(seconds_per_frame=spf, setup_seconds=1.0), err
 
 
 def test_trials_are_averaged_per_sequence_and_per_frame():
@@ -44,6 +54,45 @@ def test_table_shows_the_range_of_trial_means():
     text = format_tables(result)
     assert "35.0 (10.0) [20-50]" in text and "| 20.0 (10.0) |" in text
     assert "mean over 2 tracker seeds" in text
+
+
+def test_targets_compare_ours_with_each_baseline_under_the_committed_keys():
+    m = {
+        "mht": {"mean_mm": 30.0, "seconds_per_frame": 0.1},
+        "apf": {"mean_mm": 60.0, "seconds_per_frame": 0.2},
+        "gplvm": {"mean_mm": 25.0, "seconds_per_frame": 0.05},
+    }
+    t = targets(m)
+    assert t == {  # the keys (and their order) of the committed table6.json files
+        "mht_le_0.6_apf": True,
+        "mht_lt_gplvm": False,
+        "mht_faster_than_apf": True,
+        "ratio_mht_apf": 0.5,
+        "ratio_mht_gplvm": 1.2,
+        "speedup_vs_apf": 2.0,
+    }
+    assert list(t) == [
+        "mht_le_0.6_apf", "mht_lt_gplvm", "mht_faster_than_apf", "ratio_mht_apf",
+        "ratio_mht_gplvm", "speedup_vs_apf",
+    ]  # fmt: skip
+
+
+def test_tracker_configs_of_a_run():
+    quick = tracker_configs(True, 200)
+    assert (
+        quick["mht"]
+        == QUICK_CONFIGS["mht"]
+        == MHTConfig(max_modes=4, hypotheses_per_mode=32, seeds_per_mode=1)
+    )
+    assert quick["apf"].num_particles == quick["gplvm"].num_particles == 200
+    full = tracker_configs(False, 500, overrides={"mht": {"cluster_weight": 0.0}})
+    assert full["mht"] == MHTConfig(cluster_weight=0.0) and full["apf"] == APFConfig()
+    given = tracker_configs(True, 200, configs={"apf": APFConfig(num_layers=3)})
+    assert given["apf"] == APFConfig(num_layers=3)  # a given config is used as it is
+    with pytest.raises(InputError, match="unknown tracker"):
+        tracker_configs(True, 200, configs={"nope": APFConfig()})
+    with pytest.raises(InputError, match="unknown APFConfig field"):
+        tracker_configs(True, 200, overrides={"apf": {"layers": 3}})
 
 
 def test_trials_must_be_positive(tmp_path):

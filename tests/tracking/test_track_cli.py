@@ -12,15 +12,10 @@ from gcmfa.models.types import GCMFAParams
 
 @pytest.fixture(scope="module")
 def walk_setup(tmp_path_factory):
-    from tracker_fixtures import render_small, walk_clips, walk_model, walk_prior
-
-    from gcmfa.tracking.filters.base import save_tracking_prior
+    from tracker_fixtures import write_walk_setup
 
     root = tmp_path_factory.mktemp("track")
-    model = root / "walk.npz"
-    save_model(model, FittedModel(params=walk_model(), meta={"note": "test stand-in"}))
-    save_tracking_prior(root / "walk.tracking.npz", walk_prior())
-    seq = render_small(root / "seq", walk_clips()[0], num_frames=6, width=160, height=120)
+    model, seq = write_walk_setup(root, num_frames=6)
     for png in (seq / "silhouettes").glob("*/000002.png"):  # frame 2: every camera missing
         png.unlink()
     return model, seq, root
@@ -116,8 +111,9 @@ def test_default_initialises_from_silhouettes(walk_setup, capsys):
 
 def test_bad_method_and_missing_sequence(walk_setup, tmp_path, capsys):
     model, _, _ = walk_setup
-    with pytest.raises(SystemExit):
-        main(["track", str(model), str(tmp_path), "--method", "nope", "--out", "x.npz"])
+    code = main(["track", str(model), str(tmp_path), "--method", "nope", "--out", "x.npz"])
+    err = capsys.readouterr().err.strip().splitlines()  # argparse refuses it: one line, status 2
+    assert code == 2 and len(err) == 1 and "invalid choice: 'nope'" in err[0]
     assert (
         main(["track", str(model), str(tmp_path / "none"), "--out", str(tmp_path / "r.npz")]) == 2
     )

@@ -94,3 +94,17 @@ def render_small(out, clip, num_frames=10, noise="none", width=200, height=150, 
         seed=seed,
     )
     return Path(out)
+
+
+def write_walk_setup(root, num_frames: int, width=160, height=120):
+    """A model folder and a rendered sequence for the CLI tests: ``root/walk.npz`` (the stand-in
+    GCMFA), ``root/walk.tracking.npz`` and ``root/seq`` (the first frames of 07_01, clean)."""
+    from gcmfa.inference.io import FittedModel, save_model
+    from gcmfa.tracking.filters.base import save_tracking_prior
+
+    root = Path(root)
+    model = root / "walk.npz"
+    save_model(model, FittedModel(params=walk_model(), meta={"note": "test stand-in"}))
+    save_tracking_prior(root / "walk.tracking.npz", walk_prior())
+    seq = render_small(root / "seq", walk_clips()[0], num_frames, width=width, height=height)
+    return model, seq

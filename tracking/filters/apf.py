@@ -39,9 +39,12 @@ import numpy as np
 from jax import Array
 
 from gcmfa.tracking.filters.base import (
+    BuildContext,
     LogLikFn,
+    TrackerShell,
     TrackEstimate,
     TrackingPrior,
+    TrackStep,
     circular_mean,
     triangulate_silhouettes,
 )
@@ -124,8 +127,9 @@ def _weighted_estimate(p: Particles, log_w: Array) -> TrackEstimate:
     )
 
 
-class AnnealedParticleFilter:
-    """Deutscher's APF with the shared likelihood; see the module docstring.
+class AnnealedParticleFilter(TrackerShell):
+    """Deutscher's APF with the shared likelihood; see the module docstring. A
+    :class:`~gcmfa.tracking.filters.base.Tracker` whose ``info`` is :class:`APFInfo`.
 
     Args:
       log_lik: ``f(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)``.
@@ -149,9 +153,8 @@ class AnnealedParticleFilter:
         alpha = config.survival_rate
         self._layer_scales = jnp.asarray(np.sqrt(alpha) ** np.arange(config.num_layers), dt)
         self._init_scales = jnp.asarray(np.sqrt(alpha) ** np.arange(config.init_layers), dt)
-        self._step = jax.jit(self._step_impl)
-        self._predict = jax.jit(self._predict_impl)
         self._init_anneal = jax.jit(self._init_impl)
+        super().__init__(jax.jit(self._predict_impl), jax.jit(self._update_impl))
 
     # -- one annealing run over layers -------------------------------------------------------
     def _anneal(
@@ -207,7 +210,8 @@ class AnnealedParticleFilter:
         )
         return moved, jnp.concatenate([pel_next, head_next])
 
-    def _step_impl(self, key, state: APFState, obs):
+    def _update_impl(self, key, state: APFState, obs):
+        """One frame: the root's constant-velocity drift, then the annealing layers."""
         cfg = self.config
         moved, _ = self._drift(state)
         p, est, info = self._anneal(
@@ -223,6 +227,7 @@ class AnnealedParticleFilter:
         return APFState(p, root, state.root_now), est, info
 
     def _predict_impl(self, state: APFState):
+        """A frame without silhouettes: the drift alone; the estimate is the mean particle."""
         moved, root = self._drift(state)
         w = jnp.full((self.config.num_particles,), 1.0 / self.config.num_particles, self._dtype)
         est = _weighted_estimate(moved, jnp.log(w))
@@ -244,7 +249,7 @@ class AnnealedParticleFilter:
         return APFState(p, root, root), est, info
 
     # -- public API ---------------------------------------------------------------------------
-    def init(self, key, obs, start: TrackEstimate | None = None):
+    def init(self, key, obs, start: TrackEstimate | None = None) -> TrackStep:
         """Frame 0: from the silhouettes (``start=None``) or around a given state."""
         cfg = self.config
         n = cfg.num_particles
@@ -268,14 +273,11 @@ class AnnealedParticleFilter:
             root = jnp.concatenate([pelvis[0], heading[:1]])
             state = APFState(particles, root, root)
             if obs is None:
-                return state, TrackEstimate(pose[0], heading[0], pelvis[0])
+                return TrackStep(state, TrackEstimate(pose[0], heading[0], pelvis[0]), None)
             return self.step(k4, state, obs)
-        state, est, self.last_info = self._init_anneal(k4, particles, obs, heading_std)
-        return state, est
+        return TrackStep(*self._init_anneal(k4, particles, obs, heading_std))
 
-    def step(self, key, state: APFState, obs):
-        """One frame: drift + annealing layers; prediction only if ``obs`` is ``None``."""
-        if obs is None:
-            return self._predict(state)
-        state, est, self.last_info = self._step(key, state, obs)
-        return state, est
+
+def build(context: BuildContext, config: APFConfig) -> AnnealedParticleFilter:
+    """The APF of a tracking run (:mod:`gcmfa.tracking.filters.registry`)."""
+    return AnnealedParticleFilter(context.log_lik, context.prior, context.cameras, config)

@@ -1,14 +1,18 @@
-"""What the three trackers share: the estimate type, the tracking prior, the root initialiser and
-the frame loop.
+"""What the trackers share: the tracker protocol and its frame shell, the estimate type, the
+tracking prior, the root initialiser and the frame loop.
 
-A tracker (MHT, APF, GPLVM-PF) is an object with two methods,
+A tracker (MHT, APF, GPLVM-PF; see :mod:`gcmfa.tracking.filters.registry`) is a :class:`Tracker`:
 
-- ``init(key, obs, start=None) -> (state, TrackEstimate)`` for frame 0: from the silhouettes
-  alone (``start=None``, the default) or from a given state (``--init-from-groundtruth``);
-- ``step(key, state, obs) -> (state, TrackEstimate)`` for every later frame; ``obs=None``
-  (no usable silhouette in this frame) means prediction only,
+- ``init(key, obs0, start=None) -> TrackStep`` for frame 0: from the silhouettes alone
+  (``start=None``, the default) or from a given state (``--init-from-groundtruth``);
+- ``step(key, state, obs) -> TrackStep`` for every later frame; ``obs=None`` (no usable
+  silhouette in this frame) means prediction only,
 
-each backed by one jitted call per frame over all its particles / modes / hypotheses. They all
+where :class:`TrackStep` is ``(state, TrackEstimate, info)``: the tracker's state and diagnostics
+are NamedTuples it returns (no attribute is set as a side effect), and ``info`` is ``None`` for a
+prediction-only frame. The PRNG key is explicit, as in blackjax's kernels. :class:`TrackerShell`
+is the ``step`` they all share: ``obs is None`` -> the tracker's jitted prediction, else its jitted
+update, each one jitted call per frame over all its particles / modes / hypotheses. They all
 score hypotheses with the same likelihood, ``log_lik(pose (H, D), heading (H,), pelvis (H, 3),
 obs) -> (H,)`` (:func:`gcmfa.tracking.observe.likelihood.make_log_likelihood_fn`).
 
@@ -24,7 +28,8 @@ import itertools
 import json
 import time
 from collections.abc import Callable, Iterable
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +38,7 @@ from jax import Array
 
 from gcmfa.atomic import atomic_file
 from gcmfa.errors import InputError
+from gcmfa.models.types import GCMFAParams
 from gcmfa.tracking.filters.dynamics import (
     DampedVelocity,
     RootDynamics,
@@ -54,6 +60,47 @@ class TrackEstimate(NamedTuple):
     pose: Array
     heading: Array
     pelvis: Array
+
+
+class TrackStep(NamedTuple):
+    """What a tracker returns for a frame: its state, the frame's estimate and its diagnostics
+    (the tracker's info NamedTuple; ``None`` for a prediction-only frame)."""
+
+    state: Any
+    estimate: TrackEstimate
+    info: Any = None
+
+
+class Tracker(Protocol):
+    """A tracker: frame 0 by :meth:`init`, every later frame by :meth:`step` (module docstring)."""
+
+    def init(self, key: Array, obs0: Any, start: TrackEstimate | None = None) -> TrackStep:
+        """Frame 0: from the silhouettes of ``obs0`` (``start=None``) or from ``start``."""
+        ...
+
+    def step(self, key: Array, state: Any, obs: Any | None) -> TrackStep:
+        """One later frame; prediction only if ``obs`` is ``None`` (``info`` is then ``None``)."""
+        ...
+
+
+class TrackerShell:
+    """The frame step every tracker shares: prediction only when the frame has no usable
+    silhouette, else one update of the tracker's algorithm.
+
+    Args:
+      predict: ``state -> (state, TrackEstimate)``, jitted: the dynamics alone (weights kept).
+      update: ``(key, state, obs) -> (state, TrackEstimate, info)``, jitted: one frame.
+    """
+
+    def __init__(self, predict, update):
+        self.predict = predict
+        self.update = update
+
+    def step(self, key: Array, state: Any, obs: Any | None) -> TrackStep:
+        """One frame: ``update`` with the frame's silhouettes, ``predict`` if ``obs`` is None."""
+        if obs is None:
+            return TrackStep(*self.predict(state), None)
+        return TrackStep(*self.update(key, state, obs))
 
 
 class TrackingPrior(NamedTuple):
@@ -80,6 +127,24 @@ class TrackingPrior(NamedTuple):
     @property
     def pose_dim(self) -> int:
         return int(self.pose_step_std.shape[0])
+
+
+class BuildContext(NamedTuple):
+    """What a tracker is built from (:func:`gcmfa.tracking.filters.registry.build_tracker`).
+
+    Attributes:
+      log_lik: the shared likelihood (module docstring).
+      params: the fitted GCMFA.
+      prior: the :class:`TrackingPrior`.
+      cameras: stacked cameras of the sequence (silhouette-centre initialisation).
+      model_path: the model file, whose folder holds caches (``MODEL.gplvm.npz``); or ``None``.
+    """
+
+    log_lik: LogLikFn
+    params: GCMFAParams
+    prior: TrackingPrior
+    cameras: Any
+    model_path: Path | None = None
 
 
 def tracking_prior_from_clips(
@@ -228,7 +293,8 @@ def triangulate_silhouettes(obs, cameras) -> np.ndarray:
 
 class TrackResult(NamedTuple):
     """A tracked sequence (NumPy): pose (T, D), heading (T,), pelvis (T, 3), frames (T,),
-    observed (T,) bool (False = prediction only), seconds_per_frame (), seconds (T,)."""
+    observed (T,) bool (False = prediction only), seconds_per_frame (), seconds (T,), and info:
+    the tracker's diagnostics of each frame (``None`` for prediction-only frames)."""
 
     pose: np.ndarray
     heading: np.ndarray
@@ -237,13 +303,14 @@ class TrackResult(NamedTuple):
     observed: np.ndarray
     seconds_per_frame: float
     seconds: np.ndarray
+    info: tuple = ()
 
 
 _NO_FRAME = object()  # sentinel: an empty observation stream
 
 
 def run_tracker(
-    tracker,
+    tracker: Tracker,
     observations: Iterable,
     key: Array,
     start: TrackEstimate | None = None,
@@ -252,10 +319,10 @@ def run_tracker(
     """Track a sequence frame by frame (one jitted tracker call per frame).
 
     Args:
-      tracker: an object with ``init`` and ``step`` (see the module docstring).
+      tracker: a :class:`Tracker`.
       observations: per frame a ``FrameObservation`` or ``None`` (no usable silhouette); any
         iterable, consumed one frame at a time.
-      key: PRNG key.
+      key: PRNG key; frame t is given the second half of the t-th split.
       start: the frame-0 state for ``--init-from-groundtruth``; ``None``: from the silhouettes.
       progress: show a tqdm bar on stderr.
 
@@ -275,19 +342,20 @@ def run_tracker(
 
         total = len(observations) if hasattr(observations, "__len__") else None
         it = tqdm(it, desc="track", leave=False, total=total)
-    estimates, seconds, observed = [], [], []
+    estimates, seconds, observed, infos = [], [], [], []
     state = None
     for t, obs in enumerate(it):
         key, sub = jax.random.split(key)
         tic = time.perf_counter()
         if t == 0:
-            state, est = tracker.init(sub, obs, start)
+            state, est, info = tracker.init(sub, obs, start)
         else:
-            state, est = tracker.step(sub, state, obs)
+            state, est, info = tracker.step(sub, state, obs)
         est = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(est))
         seconds.append(time.perf_counter() - tic)
         estimates.append(est)
         observed.append(obs is not None)
+        infos.append(info)
     seconds = np.asarray(seconds)
     spf = float(np.median(seconds[2:])) if len(seconds) >= 4 else float(np.mean(seconds))
     return TrackResult(
@@ -298,6 +366,7 @@ def run_tracker(
         observed=np.asarray(observed),
         seconds_per_frame=spf,
         seconds=seconds,
+        info=tuple(infos),
     )
 
 

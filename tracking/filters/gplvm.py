@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -172,6 +173,12 @@ def decode(model: GPLVM, x: jax.Array) -> jax.Array:
     y = k @ jnp.asarray(model.alpha, dtype)
     pose = y * jnp.asarray(model.y_scale, dtype) + jnp.asarray(model.y_mean, dtype)
     return pose.reshape(*x.shape[:-1], pose.shape[-1])
+
+
+def gplvm_cache_path(model_path) -> Path:
+    """``MODEL.gplvm.npz`` next to ``MODEL.npz``."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".gplvm.npz")
 
 
 def poses_fingerprint(poses: np.ndarray) -> str:

@@ -13,9 +13,9 @@ survival-rate rule here (one annealing layer) would flatten a sharp likelihood a
 drift (measured on the toy problem of the tests). The estimate is the weighted mean particle,
 decoded. Frame 0 (from the silhouettes) anneals with the survival-rate rule like the APF.
 
-It is implemented as the annealed particle filter of :mod:`gcmfa.tracking.filters.apf` run in the latent
-space with one layer per frame (frame 0 uses the same ``init_layers`` search as the APF, from
-latent points of the training poses).
+It is implemented as the annealed particle filter of :mod:`gcmfa.tracking.filters.apf` run in the
+latent space with one layer per frame (:meth:`GPLVMPFConfig.filter_config`; frame 0 uses the same
+``init_layers`` search and survival rate as the APF, from latent points of the training poses).
 """
 
 from __future__ import annotations
@@ -27,29 +27,58 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcmfa.tracking.filters.apf import AnnealedParticleFilter, APFConfig
-from gcmfa.tracking.filters.base import LogLikFn, TrackEstimate, TrackingPrior
-from gcmfa.tracking.filters.gplvm import GPLVM, decode
+from gcmfa.tracking.filters.base import (
+    BuildContext,
+    LogLikFn,
+    TrackerShell,
+    TrackEstimate,
+    TrackingPrior,
+    TrackStep,
+)
+from gcmfa.tracking.filters.gplvm import (
+    GPLVM,
+    decode,
+    fit_gplvm,
+    fit_or_load_gplvm,
+    gplvm_cache_path,
+)
 
 
 @dataclass(frozen=True)
 class GPLVMPFConfig:
-    """Static settings of the GPLVM particle filter.
+    """Static settings of the GPLVM particle filter; the rest of its latent-space APF is the
+    APF's own defaults (:meth:`filter_config`).
 
     Attributes:
       num_particles: N.
       noise_scale: latent diffusion in units of the rms one-frame latent step of training clips.
-      survival_rate: alpha of the frame-0 annealing.
       temperature: T of the weights ``exp(log_lik / T)``.
-      init_layers: annealing layers at frame 0 (from the silhouettes).
+      fit_points: the GPLVM is fitted on about this many of the stored training poses (every
+        k-th, so all clips are represented), or loaded from ``MODEL.gplvm.npz`` when that matches.
+      fit_iters: L-BFGS-B iterations of the GPLVM fit.
       dtype: float dtype.
     """
 
     num_particles: int = 500
     noise_scale: float = 2.0
-    survival_rate: float = 0.5
     temperature: float = 1.0
-    init_layers: int = 10
+    fit_points: int = 300
+    fit_iters: int = 150
     dtype: str = "float32"
+
+    def filter_config(self) -> APFConfig:
+        """The APF run in the latent space: one layer per frame weighted by ``exp(log_lik / T)``
+        (a bootstrap filter, ``fixed_beta = 1/T``); frame 0 anneals with the APF's survival-rate
+        rule and ``init_layers`` from three times the latent noise."""
+        return replace(
+            APFConfig(),
+            num_particles=self.num_particles,
+            num_layers=1,
+            noise_scale=self.noise_scale,
+            init_noise_scale=3.0 * self.noise_scale,
+            fixed_beta=1.0 / self.temperature,
+            dtype=self.dtype,
+        )
 
 
 def latent_step_std(model: GPLVM, prior: TrackingPrior) -> np.ndarray:
@@ -64,8 +93,10 @@ def latent_step_std(model: GPLVM, prior: TrackingPrior) -> np.ndarray:
     return np.maximum(np.sqrt(np.mean(s**2, axis=0)) / max(prior.stride, 1), 1e-4)
 
 
-class GPLVMParticleFilter:
-    """Tian et al.'s GPLVM-PF with the shared likelihood; see the module docstring.
+class GPLVMParticleFilter(TrackerShell):
+    """Tian et al.'s GPLVM-PF with the shared likelihood; see the module docstring. A
+    :class:`~gcmfa.tracking.filters.base.Tracker` whose state and ``info`` are its latent APF's
+    (:class:`~gcmfa.tracking.filters.apf.APFState`, :class:`~gcmfa.tracking.filters.apf.APFInfo`).
 
     Args:
       log_lik: ``f(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)``.
@@ -94,20 +125,12 @@ class GPLVMParticleFilter:
         def latent_log_lik(latent, heading, pelvis, obs):
             return log_lik(decode(model, latent.astype(dt)), heading, pelvis, obs)
 
-        apf_cfg = replace(
-            APFConfig(),
-            num_particles=config.num_particles,
-            num_layers=1,
-            survival_rate=config.survival_rate,
-            noise_scale=config.noise_scale,
-            init_layers=config.init_layers,
-            init_noise_scale=3.0 * config.noise_scale,
-            fixed_beta=1.0 / config.temperature,
-            dtype=config.dtype,
+        self._filter = AnnealedParticleFilter(
+            latent_log_lik, latent_prior, cameras, config.filter_config()
         )
-        self._filter = AnnealedParticleFilter(latent_log_lik, latent_prior, cameras, apf_cfg)
         self._decode = jax.jit(lambda x: decode(model, x))
         self._latent_of = jax.jit(self._nearest_latent)
+        super().__init__(self._decoded(self._filter.predict), self._decoded(self._filter.update))
 
     def _nearest_latent(self, pose):
         """Latent point of the training pose nearest to ``pose`` (for a given start state)."""
@@ -121,10 +144,20 @@ class GPLVMParticleFilter:
         i = jnp.argmin(jnp.sum((train - y) ** 2, axis=-1))
         return jnp.asarray(self.model.latent, pose.dtype)[i]
 
-    def _out(self, state, est: TrackEstimate):
-        return state, TrackEstimate(self._decode(est.pose), est.heading, est.pelvis)
+    def _pose_estimate(self, est: TrackEstimate) -> TrackEstimate:
+        """The latent filter's estimate with its latent point decoded to a pose (GP mean)."""
+        return TrackEstimate(self._decode(est.pose), est.heading, est.pelvis)
 
-    def init(self, key, obs, start: TrackEstimate | None = None):
+    def _decoded(self, latent_fn):
+        """A prediction or update of the latent filter, returning decoded estimates."""
+
+        def fn(*args):
+            state, est, *info = latent_fn(*args)
+            return (state, self._pose_estimate(est), *info)
+
+        return fn
+
+    def init(self, key, obs, start: TrackEstimate | None = None) -> TrackStep:
         """Frame 0: from the silhouettes (``start=None``) or at the latent point nearest the start."""
         if start is not None:
             dt = jnp.dtype(self.config.dtype)
@@ -133,12 +166,23 @@ class GPLVMParticleFilter:
                 jnp.asarray(start.heading, dt),
                 jnp.asarray(start.pelvis, dt),
             )
-        return self._out(*self._filter.init(key, obs, start))
+        return TrackStep(*self._decoded(self._filter.init)(key, obs, start))
 
-    def step(self, key, state, obs):
-        """One frame (prediction only if ``obs`` is ``None``)."""
-        return self._out(*self._filter.step(key, state, obs))
 
-    @property
-    def last_info(self):
-        return self._filter.last_info
+def build(context: BuildContext, config: GPLVMPFConfig) -> GPLVMParticleFilter:
+    """The GPLVM-PF of a tracking run (:mod:`gcmfa.tracking.filters.registry`): the GPLVM (latent
+    dimension d of the GCMFA) fitted on about ``config.fit_points`` of the stored training poses,
+    or loaded from ``MODEL.gplvm.npz`` next to ``context.model_path`` when that matches."""
+    prior = context.prior
+    every = max(1, int(np.ceil(len(prior.poses) / config.fit_points)))  # spread over all clips
+    poses = np.asarray(prior.poses)[::every]
+    d = int(context.params.latent_dim)
+    if context.model_path is not None:
+        path = gplvm_cache_path(context.model_path)
+        gp = fit_or_load_gplvm(path, poses, d, max_iter=config.fit_iters)
+    else:
+        gp = fit_gplvm(poses, d, max_iter=config.fit_iters)
+    sub = prior._replace(
+        poses=poses, clip_ids=np.asarray(prior.clip_ids)[::every], stride=prior.stride * every
+    )
+    return GPLVMParticleFilter(context.log_lik, gp, sub, context.cameras, config)

@@ -8,7 +8,7 @@ AMC values per frame: ``M = Rz(rz) Ry(ry) Rx(rx)`` (degrees; absent dofs are 0);
 ``R_world(bone) = R_world(parent) C M C^T`` with ``R_world(root) = Rz Ry Rx`` of the root's
 RX RY RZ; a bone starts where its parent ends (root children start at the root position) and
 ends at ``start + R_world(bone) direction length``. The root ``order`` line gives the AMC column
-order of TX TY TZ RX RY RZ. Y is up; conversion to mm and Z-up is in :mod:`gcmfa.tracking.mocap.poses`.
+order of TX TY TZ RX RY RZ. Y is up; conversion to mm and Z-up is in :mod:`gcmfa.tracking.mocap.rigs`.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap.bvh import axis_rotations
+from gcmfa.tracking.mocap.text import read_text
 
 INCH_MM = 25.4
 
@@ -109,10 +110,7 @@ def read_asf(path: str | os.PathLike) -> ASFSkeleton:
     """
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="latin-1")
-    except OSError as err:
-        raise InputError(f"{where}: cannot read ({err.strerror})") from err
+    text = read_text(path)
     lines = [ln.strip() for ln in text.replace("\r", "\n").split("\n")]
     lines = [ln for ln in lines if ln and not ln.startswith("#")]
     sections: dict[str, list[str]] = {}
@@ -233,10 +231,7 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
     """
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="latin-1")
-    except OSError as err:
-        raise InputError(f"{where}: cannot read ({err.strerror})") from err
+    text = read_text(path)
     if fps is None:
         m = _FPS_IN_NAME.search(path.name)
         fps = float(m.group(1)) if m and int(m.group(1)) in (30, 60, 120, 240) else 120.0

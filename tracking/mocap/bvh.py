@@ -9,7 +9,7 @@ rotation channels in the order they are listed, ``R = R_first @ R_second @ R_thi
 ``R_world(child) = R_world(parent) @ R_local(child)`` and
 ``pos(child) = pos(parent) + R_world(parent) @ OFFSET(child)``; the root's position channels give
 its position directly. Units are the file's (cm for the Daz release, the CMU ASF unit for the
-MotionBuilder release); Y is up. Conversion to mm and Z-up happens in :mod:`gcmfa.tracking.mocap.poses`.
+MotionBuilder release); Y is up. Conversion to mm and Z-up happens in :mod:`gcmfa.tracking.mocap.rigs`.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
+from gcmfa.tracking.mocap.text import read_text
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
@@ -150,10 +151,7 @@ def read_bvh(path: str | os.PathLike) -> BVHMotion:
     """
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="latin-1")
-    except OSError as err:
-        raise InputError(f"{where}: cannot read ({err.strerror})") from err
+    text = read_text(path)
     head, sep, motion = text.partition("MOTION")
     if not sep:
         raise InputError(f"{where}: no MOTION section (truncated or not a BVH file)")

@@ -2,7 +2,8 @@
 
 Data root: ``<checkout>/data`` (``Path(__file__).resolve().parents[2] / "data"``), or the folder
 named by the environment variable ``GCMFA_DATA``. Every clip is converted onto the shared
-skeleton (:mod:`gcmfa.tracking.mocap.poses`) and resampled to 60 Hz (every second frame of the 120 Hz
+skeleton (:mod:`gcmfa.tracking.mocap.conversion`, read through the format table of
+:mod:`gcmfa.tracking.mocap.formats`) and resampled to 60 Hz (every second frame of the 120 Hz
 clips; the 60 Hz CMU 143 clips as they are). Parsed clips are cached in memory.
 
 Splits (HumanEva trains and tests on the same subjects with different trials; we mirror that and
@@ -30,7 +31,8 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.mocap import asfamc, bvh, deepmimic, poses
+from gcmfa.tracking.mocap import formats, poses
+from gcmfa.tracking.mocap.conversion import Motion, rig_to_motion
 from gcmfa.tracking.mocap.skeleton import MARKER_NAMES, Skeleton
 
 TARGET_FPS = 60.0
@@ -50,9 +52,11 @@ class ClipSpec(NamedTuple):
     Attributes:
       clip_id: e.g. ``cmu_daz/07_01``, ``hdm05/HDM_tr_throwBasketball_012``,
         ``cmu_asf/02_05[1300:]``.
-      path: file relative to the data root.
-      asf: ASF file relative to the data root (AMC only).
-      source: ``bvh_daz``, ``bvh_mb``, ``asf_amc``, ``deepmimic``.
+      path: motion file relative to the data root.
+      skeleton_file: the skeleton file the motion needs, relative to the data root: the ASF of
+        an AMC motion, the URDF of a DeepMimic clip (None for BVH).
+      source: ``bvh_daz``, ``bvh_mb``, ``asf_amc``, ``deepmimic`` (its format:
+        ``formats.SOURCE_FORMATS``).
       subject: subject / actor id.
       frames: (start, stop) native-rate frame range or None (stop None = to the end).
       description: what the clip shows.
@@ -60,7 +64,7 @@ class ClipSpec(NamedTuple):
 
     clip_id: str
     path: str
-    asf: str | None
+    skeleton_file: str | None
     source: str
     subject: str
     frames: tuple | None
@@ -114,8 +118,9 @@ def _cmu02(cid, frames, desc):
 
 
 def _deepmimic(name, desc):
-    return ClipSpec(f"deepmimic/{name}", f"deepmimic_pybullet/humanoid3d_{name}.txt", None,
-                    "deepmimic", "deepmimic", None, desc)  # fmt: skip
+    return ClipSpec(f"deepmimic/{name}", f"deepmimic_pybullet/humanoid3d_{name}.txt",
+                    "deepmimic_pybullet/humanoid.urdf", "deepmimic", "deepmimic", None,
+                    desc)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=4)
@@ -225,85 +230,44 @@ def all_clips() -> dict[str, ClipSpec]:
     return out
 
 
-def _freeze(m: poses.Motion) -> poses.Motion:
+def _freeze(m: Motion) -> Motion:
     for a in (m.pose, m.heading, m.pelvis, m.source_markers, *m.skeleton):
         a.flags.writeable = False
     return m
 
 
-@functools.lru_cache(maxsize=256)
-def _load(clip_id: str, root: str, target_fps: float | None) -> poses.Motion:
+def _clip_file(clip_id: str, root: Path) -> tuple[ClipSpec, Path]:
+    """The registry entry of a clip and its motion file (InputError: unknown id, missing file)."""
     spec = all_clips().get(clip_id)
     if spec is None:
         raise InputError(f"{clip_id}: unknown clip id (see `gcmfa data list`)")
-    path = Path(root) / spec.path
+    path = root / spec.path
     if not path.exists():
         raise InputError(f"{path}: missing data file (set GCMFA_DATA to the data folder)")
-    if spec.source.startswith("bvh"):
-        rig = poses.rig_from_bvh(bvh.read_bvh(path), name=clip_id)
-    elif spec.source == "asf_amc":
-        sk = _asf(str(Path(root) / spec.asf))
-        amc = asfamc.read_amc(path, sk)
-        if spec.frames is not None:
-            a, b = spec.frames
-            amc = amc._replace(values={k: v[a:b] for k, v in amc.values.items()})
-        rig = poses.rig_from_amc(amc, name=clip_id)
-    else:
-        urdf = deepmimic.read_urdf(Path(root) / "deepmimic_pybullet" / "humanoid.urdf")
-        rig = poses.rig_from_deepmimic(deepmimic.read_deepmimic(path), urdf, name=clip_id)
-    motion = poses.rig_to_motion(rig)
-    motion = motion._replace(fps=round(motion.fps, 2))
+    return spec, path
+
+
+@functools.lru_cache(maxsize=256)
+def _load(clip_id: str, root: str, target_fps: float | None) -> Motion:
+    spec, path = _clip_file(clip_id, Path(root))
+    skeleton_file = None if spec.skeleton_file is None else Path(root) / spec.skeleton_file
+    rig = formats.read_rig(path, skeleton_file, fmt=formats.SOURCE_FORMATS[spec.source],
+                           frames=spec.frames, name=clip_id)  # fmt: skip
+    motion = rig_to_motion(rig)
     if target_fps is not None:
         motion = poses.resample(motion, target_fps)
     return _freeze(motion)
 
 
-@functools.lru_cache(maxsize=16)
-def _asf(path: str) -> asfamc.ASFSkeleton:
-    return asfamc.read_asf(path)
-
-
-def _native_frames(spec: ClipSpec, root: Path) -> tuple[int, float]:
-    """(frames kept by the converter at the native rate, native fps), from a cheap scan."""
-    path = root / spec.path
-    if not path.exists():
-        raise InputError(f"{path}: missing data file (set GCMFA_DATA to the data folder)")
-    if spec.source.startswith("bvh"):
-        with open(path, encoding="latin-1") as fh:
-            head = fh.read(1 << 16)
-            while "Frame Time" not in head:
-                chunk = fh.read(1 << 16)
-                if not chunk:
-                    raise InputError(f"{path}: no 'Frame Time:' header")
-                head += chunk
-        motion = head[head.index("MOTION") :].split("\n")
-        n = int(motion[1].split(":")[1])
-        fps = 1.0 / float(motion[2].split(":")[1])
-        n -= poses.BVH_SKIP_FRAMES[spec.source]
-    elif spec.source == "asf_amc":
-        text = path.read_text(encoding="latin-1")
-        n = sum(1 for ln in text.splitlines() if ln.strip().isdigit())
-        fps = 120.0
-        if spec.frames is not None:
-            a, b = spec.frames
-            n = len(range(n)[a:b])
-    else:
-        dm = deepmimic.read_deepmimic(path)
-        n, fps = dm.num_frames, dm.fps
-    return n, round(fps, 2)
-
-
 def clip_num_frames(clip_id: str, target_fps: float | None = TARGET_FPS) -> int:
     """Number of frames :func:`load_clip` returns, from a cheap scan of the file (no conversion)."""
-    spec = all_clips().get(clip_id)
-    if spec is None:
-        raise InputError(f"{clip_id}: unknown clip id (see `gcmfa data list`)")
-    n, fps = _native_frames(spec, data_root())
+    spec, path = _clip_file(clip_id, data_root())
+    n, fps = formats.count_frames(path, spec.source, spec.frames)
     k = 1 if target_fps is None else max(1, int(round(fps / target_fps)))
     return len(range(n)[::k])
 
 
-def load_clip(clip_id: str, target_fps: float | None = TARGET_FPS) -> poses.Motion:
+def load_clip(clip_id: str, target_fps: float | None = TARGET_FPS) -> Motion:
     """Load one clip on the shared skeleton (cached; arrays are read-only).
 
     Args:
@@ -340,7 +304,7 @@ class ActionData(NamedTuple):
 
 
 def motions_to_data(motions, clip_ids, heading_in_pose: bool = False) -> ActionData:
-    """Concatenate :class:`~gcmfa.tracking.mocap.poses.Motion` objects into :class:`ActionData`."""
+    """Concatenate :class:`~gcmfa.tracking.mocap.conversion.Motion` objects into :class:`ActionData`."""
     ps = []
     for m in motions:
         ps.append(poses.heading_into_pose(m.pose, m.heading) if heading_in_pose else m.pose)

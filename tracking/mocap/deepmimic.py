@@ -20,7 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from gcmfa.errors import InputError
-from gcmfa.tracking.mocap.kinematics import quaternion_to_matrix
+from gcmfa.tracking.mocap.kinematics import axis_angle_to_matrix_np, quaternion_to_matrix
+from gcmfa.tracking.mocap.text import read_text
 
 URDF_SCALE = 0.25
 # (name, parent, kind) in the order of the motion file; kind: q = quaternion (4), h = hinge (1)
@@ -88,10 +89,7 @@ class DeepMimicMotion(NamedTuple):
 def read_urdf(path: str | os.PathLike) -> DeepMimicSkeleton:
     """Read joint origins and axes of the DeepMimic ``humanoid.urdf`` (scaled to metres)."""
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("latin-1")
-    except OSError as err:
-        raise InputError(f"{path}: cannot read ({err.strerror})") from err
+    text = read_text(path)
     origins, axes = {}, {}
     for m in re.finditer(r'<joint name="(\w+)".*?</joint>', text, re.S):
         body = m.group(0)
@@ -157,13 +155,6 @@ def read_deepmimic(path: str | os.PathLike) -> DeepMimicMotion:
     )
 
 
-def _axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    axis = axis / np.linalg.norm(axis)
-    half = 0.5 * angle
-    q = np.concatenate([np.cos(half)[:, None], np.sin(half)[:, None] * axis[None]], axis=1)
-    return quaternion_to_matrix(q)
-
-
 def deepmimic_forward_kinematics(
     motion: DeepMimicMotion, skeleton: DeepMimicSkeleton
 ) -> tuple[dict, dict]:
@@ -175,9 +166,11 @@ def deepmimic_forward_kinematics(
     pos, rot = {}, {}
     for name, parent, kind in JOINTS:
         v = motion.rotations[name]
-        local = (
-            quaternion_to_matrix(v) if kind == "q" else _axis_angle_matrix(skeleton.axes[name], v)
-        )
+        if kind == "q":
+            local = quaternion_to_matrix(v)
+        else:
+            axis = skeleton.axes[name]
+            local = axis_angle_to_matrix_np(axis / np.linalg.norm(axis), v)
         if parent is None:
             pos[name] = motion.root_pos.copy()
             rot[name] = local

@@ -3,7 +3,9 @@
 ``forward_kinematics(pose, heading, pelvis, skeleton) -> joints (NUM_JOINTS, 3)`` (mm, world
 frame Z up) is the one function the mocap pipeline, the body model and the trackers share. It is
 pure and jit/vmap-able; the loop over the 15 bodies is unrolled at trace time (no loop over
-frames). The pose layout is documented in :mod:`gcmfa.tracking.mocap.skeleton`.
+frames). The pose layout is documented in :mod:`gcmfa.tracking.mocap.skeleton`. A skeleton's rest
+pose (:func:`rest_joints`) and the lengths of its drawn segments (:func:`bone_lengths`) come
+from the same function.
 
 Exponential maps (Grassia 1998): ``exp_map_to_matrix`` is Rodrigues' formula with Taylor
 expansions near 0 (safe values and gradients); ``matrix_to_exp_map`` is the log map with
@@ -27,6 +29,8 @@ from gcmfa.tracking.mocap.skeleton import (
     JOINT_IS_POINT,
     MARKER_INDEX,
     NUM_BODIES,
+    SEGMENT_NAMES,
+    SEGMENTS,
     Skeleton,
     pose_layout,
 )
@@ -146,6 +150,13 @@ def quaternion_to_exp_map(q: np.ndarray) -> np.ndarray:
     angle = 2.0 * np.arctan2(s, w)
     scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / np.maximum(w, 1e-12))
     return v * scale[..., None]
+
+
+def axis_angle_to_matrix_np(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations by ``angle`` (...,) radians about unit ``axis`` (..., 3) or (3,) -> (..., 3, 3)."""
+    half = 0.5 * angle
+    q = np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * axis], axis=-1)
+    return quaternion_to_matrix(q)
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -345,3 +356,12 @@ def rest_joints(skeleton: Skeleton) -> jnp.ndarray:
     return forward_kinematics(
         jnp.zeros((dim,), dtype), jnp.zeros((), dtype), jnp.zeros((3,), dtype), skeleton
     )
+
+
+def bone_lengths(skeleton: Skeleton) -> dict[str, float]:
+    """Rest-pose lengths (mm) of the drawn segments (``SEGMENT_NAMES``), from :func:`rest_joints`."""
+    j = np.asarray(rest_joints(skeleton))
+    return {
+        name: float(np.linalg.norm(j[a] - j[b]))
+        for name, (a, b) in zip(SEGMENT_NAMES, SEGMENTS, strict=True)
+    }

@@ -16,7 +16,7 @@ head), and the distances between the pelvis, thorax and shoulders change by 10-6
 (measured on the shipped clips), which no single rigid torso can reproduce. Keeping the chain
 makes our forward kinematics reproduce every source's marker positions exactly (see
 ``tests/tracking/test_mocap_readers.py``). Sources with shorter chains (Daz: 2 links,
-DeepMimic: 1) split a rotation evenly over zero-length links (see :mod:`gcmfa.tracking.mocap.poses`).
+DeepMimic: 1) split a rotation evenly over zero-length links (see :mod:`gcmfa.tracking.mocap.conversion`).
 Feet carry no degree of freedom: they are rigid with the shin in the rest-pose ankle angle (no
 HumanEva marker depends on them).
 
@@ -257,17 +257,6 @@ def make_skeleton(body_offsets, hinge_axes, point_offsets, dtype=jnp.float32) ->
 def skeleton_to_numpy(skeleton: Skeleton) -> dict[str, np.ndarray]:
     """The skeleton as plain float64 arrays (for .npz files)."""
     return {k: np.asarray(v, dtype=np.float64) for k, v in skeleton._asdict().items()}
-
-
-def bone_lengths(skeleton: Skeleton) -> dict[str, float]:
-    """Rest-pose lengths (mm) of the drawn segments, from the skeleton's rest pose."""
-    from gcmfa.tracking.mocap.kinematics import rest_joints
-
-    j = np.asarray(rest_joints(skeleton))
-    return {
-        name: float(np.linalg.norm(j[a] - j[b]))
-        for name, (a, b) in zip(SEGMENT_NAMES, SEGMENTS, strict=True)
-    }
 
 
 # An average adult (mm): the mean of the five HDM05 actors' ASF skeletons mapped onto this tree

@@ -24,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcmfa.errors import InputError
+from gcmfa.tracking.mocap.kinematics import forward_kinematics, rest_joints
+from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, SEGMENTS
 
 
 class BodyModel(NamedTuple):
@@ -172,18 +174,13 @@ def body_parts_from_pose(pose, heading, pelvis, skeleton, body: BodyModel) -> Bo
       pose: (D,) pose vector; heading: () radians; pelvis: (3,) mm; skeleton: the subject's
         ``gcmfa.tracking.mocap.skeleton.Skeleton``; body: the :class:`BodyModel`.
     """
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics
-
     return body_parts(forward_kinematics(pose, heading, pelvis, skeleton), body)
 
 
 def body_from_skeleton(skeleton, radius_fractions=None) -> BodyModel:
     """Size the capsules of :data:`gcmfa.tracking.mocap.skeleton.SEGMENTS` from a subject's skeleton."""
-    from gcmfa.tracking.mocap import skeleton as sk
-    from gcmfa.tracking.mocap.kinematics import rest_joints
-
     rest = np.asarray(rest_joints(skeleton), np.float64)
-    return body_from_joints(rest, sk.SEGMENTS, sk.JOINT_NAMES, radius_fractions)
+    return body_from_joints(rest, SEGMENTS, JOINT_NAMES, radius_fractions)
 
 
 def check_body_variation(sd: float) -> float:

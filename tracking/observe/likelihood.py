@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gcmfa.tracking.mocap.kinematics import forward_kinematics
 from gcmfa.tracking.observe.body import BodyModel, BodyParts, body_parts
 from gcmfa.tracking.observe.camera import Camera, project, to_camera_frame
 
@@ -238,8 +239,6 @@ def make_log_likelihood_fn(
     Returns:
       ``fn(pose (H, D), heading (H,), pelvis (H, 3), obs) -> (H,)`` log-likelihoods.
     """
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics
-
     body = BodyModel(*[np.asarray(f) for f in body_params])
 
     @jax.jit

@@ -76,54 +76,32 @@ class NoiseParams:
         return self == NoiseParams()
 
 
+#: The amounts of the documented levels, one row per field: (light, realistic, heavy). Fields
+#: not listed keep their defaults at every level; ``none`` is all defaults (clean).
+_LEVEL_NAMES = ("light", "realistic", "heavy")
+_LEVEL_AMOUNTS = {
+    "shadow_prob": (0.2, 0.6, 0.9),
+    "shadow_scale": ((0.4, 0.7), (0.6, 1.0), (0.8, 1.3)),
+    "edge_amplitude": (0.7, 1.5, 2.5),
+    "edge_scale": (3.0, 4.0, 5.0),
+    "missing_prob": (0.0, 0.15, 0.4),
+    "missing_radius": ((8.0, 18.0), (8.0, 16.0), (12.0, 24.0)),
+    "merge_prob": (0.05, 0.25, 0.5),
+    "merge_kernel": ((5.0, 9.0), (7.0, 13.0), (9.0, 19.0)),
+    "holes_mean": (1.0, 4.0, 10.0),
+    "hole_radius": ((1.5, 3.5), (2.0, 6.0), (3.0, 9.0)),
+    "blobs_mean": (1.0, 3.0, 8.0),
+    "blob_radius": ((1.5, 4.0), (2.0, 8.0), (3.0, 14.0)),
+    "min_area": (10, 10, 10),
+    "drop_prob": (0.0, 0.01, 0.04),
+}
 #: The documented noise levels of ``gcmfa render --noise``.
 NOISE_LEVELS: dict[str, NoiseParams] = {
     "none": NoiseParams(),
-    "light": NoiseParams(
-        shadow_prob=0.2,
-        shadow_scale=(0.4, 0.7),
-        edge_amplitude=0.7,
-        edge_scale=3.0,
-        merge_prob=0.05,
-        merge_kernel=(5.0, 9.0),
-        holes_mean=1.0,
-        hole_radius=(1.5, 3.5),
-        blobs_mean=1.0,
-        blob_radius=(1.5, 4.0),
-        min_area=10,
-    ),
-    "realistic": NoiseParams(
-        shadow_prob=0.6,
-        shadow_scale=(0.6, 1.0),
-        edge_amplitude=1.5,
-        edge_scale=4.0,
-        missing_prob=0.15,
-        missing_radius=(8.0, 16.0),
-        merge_prob=0.25,
-        merge_kernel=(7.0, 13.0),
-        holes_mean=4.0,
-        hole_radius=(2.0, 6.0),
-        blobs_mean=3.0,
-        blob_radius=(2.0, 8.0),
-        min_area=10,
-        drop_prob=0.01,
-    ),
-    "heavy": NoiseParams(
-        shadow_prob=0.9,
-        shadow_scale=(0.8, 1.3),
-        edge_amplitude=2.5,
-        edge_scale=5.0,
-        missing_prob=0.4,
-        missing_radius=(12.0, 24.0),
-        merge_prob=0.5,
-        merge_kernel=(9.0, 19.0),
-        holes_mean=10.0,
-        hole_radius=(3.0, 9.0),
-        blobs_mean=8.0,
-        blob_radius=(3.0, 14.0),
-        min_area=10,
-        drop_prob=0.04,
-    ),
+    **{
+        name: NoiseParams(**{field: amounts[i] for field, amounts in _LEVEL_AMOUNTS.items()})
+        for i, name in enumerate(_LEVEL_NAMES)
+    },
 }
 
 

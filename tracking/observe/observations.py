@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from gcmfa.errors import InputError
+from gcmfa.tracking.observe.sequence import Sequence, open_sequence, silhouette_path
 
 #: Default number of silhouette samples per camera.
 DEFAULT_NUM_SAMPLES = 192
@@ -198,8 +199,6 @@ def load_frame(
     Returns:
       A :class:`FrameObservation`, or ``None`` if no camera of this frame is usable.
     """
-    from gcmfa.tracking.observe.sequence import Sequence, open_sequence, silhouette_path
-
     if not isinstance(seq, Sequence):
         seq = open_sequence(seq)
     masks = [

@@ -15,18 +15,21 @@ from pathlib import Path
 import numpy as np
 
 from gcmfa.atomic import atomic_file
-from gcmfa.tracking.observe.body import BodyModel
+from gcmfa.errors import InputError
+from gcmfa.tracking.mocap.skeleton import make_skeleton
+from gcmfa.tracking.observe.body import BodyModel, body_from_skeleton
 from gcmfa.tracking.observe.camera import Camera, project_all
-from gcmfa.tracking.observe.render import outline_points
+from gcmfa.tracking.observe.observations import read_mask
+from gcmfa.tracking.observe.render import convex_hulls, outline_points
+from gcmfa.tracking.observe.sequence import (
+    Sequence,
+    open_sequence,
+    read_groundtruth,
+    silhouette_path,
+)
 
 REFERENCE_COLOUR = "#1b9e4b"
 ESTIMATE_COLOUR = "#d62728"
-
-
-def _hulls(outlines):
-    import cv2
-
-    return [cv2.convexHull(o.astype(np.float32)).reshape(-1, 2) for o in outlines]
 
 
 def overlay_figure(
@@ -94,7 +97,7 @@ def overlay_figure(
             if est_out is not None:
                 sets.append((est_out, uv_est, ESTIMATE_COLOUR))
             for outl, uv, colour in sets:
-                for hull in _hulls(outl[f, c]):
+                for hull in convex_hulls(outl[f, c]):
                     closed = np.vstack([hull, hull[:1]])
                     ax.plot(closed[:, 0], closed[:, 1], color=colour, lw=0.8)
                 for a, b in seg:
@@ -140,15 +143,6 @@ def save_sequence_overlay(
     """
     import matplotlib.pyplot as plt
 
-    from gcmfa.errors import InputError
-    from gcmfa.tracking.observe.observations import read_mask
-    from gcmfa.tracking.observe.sequence import (
-        Sequence,
-        open_sequence,
-        read_groundtruth,
-        silhouette_path,
-    )
-
     if not isinstance(seq, Sequence):
         seq = open_sequence(seq)
     gt = read_groundtruth(seq)
@@ -158,9 +152,6 @@ def save_sequence_overlay(
     if any(f < 0 or f >= seq.num_frames for f in frames):
         raise InputError(f"frames: out of range 0..{seq.num_frames - 1}")
     if body is None:
-        from gcmfa.tracking.mocap.skeleton import make_skeleton
-        from gcmfa.tracking.observe.body import body_from_skeleton
-
         skel = make_skeleton(
             gt["skeleton_body_offsets"], gt["skeleton_hinge_axes"], gt["skeleton_point_offsets"]
         )

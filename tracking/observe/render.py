@@ -17,13 +17,26 @@ frames x cameras; only the polygon fill runs in a Python loop over (frame, camer
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
-from gcmfa.tracking.observe.body import BodyModel, BodyParts, body_parts
-from gcmfa.tracking.observe.camera import Camera, project
+from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
+from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, MARKER_NAMES
+from gcmfa.tracking.observe.body import (
+    BodyModel,
+    BodyParts,
+    body_from_skeleton,
+    body_parts,
+    vary_body,
+)
+from gcmfa.tracking.observe.camera import Camera, default_rig, project
+from gcmfa.tracking.observe.noise import corrupt_silhouettes, noise_params
+from gcmfa.tracking.observe.sequence import write_sequence
 
 #: Fractional bits of the polygon vertices passed to ``cv2.fillConvexPoly`` (1/16 pixel).
 SHIFT = 4
@@ -94,6 +107,11 @@ def outline_points(joints, body: BodyModel, cameras: Camera, num_contour: int = 
         )
     )
     return out[0] if single else out
+
+
+def convex_hulls(outlines: np.ndarray) -> list[np.ndarray]:
+    """The silhouette polygon of each part: (P, K, 2) outline points -> P hulls (N_p, 2) px."""
+    return [cv2.convexHull(o.astype(np.float32)).reshape(-1, 2) for o in outlines]
 
 
 def fill_outlines(outlines: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -180,7 +198,8 @@ def place_in_capture_area(joints, floor_clearance_mm: float = 30.0) -> np.ndarra
     return np.array([-centre[0], -centre[1], floor_clearance_mm - joints[..., 2].min()])
 
 
-_FK_BATCH = None
+#: forward kinematics over frames: one compiled batch FK per process (not one per call)
+_FK_BATCH = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
 
 
 def render_sequence(
@@ -234,17 +253,6 @@ def render_sequence(
     Returns:
       The ``meta.json`` content.
     """
-    import dataclasses
-
-    from tqdm import tqdm
-
-    from gcmfa.tracking.mocap import skeleton as sk
-    from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
-    from gcmfa.tracking.observe.body import body_from_skeleton, vary_body
-    from gcmfa.tracking.observe.camera import default_rig
-    from gcmfa.tracking.observe.noise import corrupt_silhouettes, noise_params
-    from gcmfa.tracking.observe.sequence import write_sequence
-
     params = noise_params(noise)
     if cameras is None:
         camera_names, cameras = default_rig(width, height)
@@ -253,13 +261,10 @@ def render_sequence(
     pose = np.asarray(pose, np.float64)
     heading = np.asarray(heading, np.float64)
     pelvis = np.array(pelvis, np.float64)
-    global _FK_BATCH
-    if _FK_BATCH is None:  # one compiled batch FK per process (not one per call)
-        _FK_BATCH = jax.jit(jax.vmap(forward_kinematics, in_axes=(0, 0, 0, None)))
-    fk = _FK_BATCH
     skeleton = type(skeleton)(*[jnp.asarray(f) for f in skeleton])
     joints = np.asarray(
-        fk(jnp.asarray(pose), jnp.asarray(heading), jnp.asarray(pelvis), skeleton), np.float64
+        _FK_BATCH(jnp.asarray(pose), jnp.asarray(heading), jnp.asarray(pelvis), skeleton),
+        np.float64,
     )
     offset = place_in_capture_area(joints) if recentre else np.zeros(3)
     joints = joints + offset
@@ -267,7 +272,7 @@ def render_sequence(
     body = vary_body(
         body_from_skeleton(skeleton), body_variation, np.random.default_rng((seed, 2**31 - 1))
     )
-    feet = [sk.JOINT_NAMES.index(n) for n in ("l_ankle", "r_ankle", "l_toe", "r_toe")]
+    feet = [JOINT_NAMES.index(n) for n in ("l_ankle", "r_ankle", "l_toe", "r_toe")]
     outlines = outline_points(joints, body, cameras)  # (T, C, P, K, 2)
     u, v = outlines[..., 0], outlines[..., 1]
     out_of_view = (u < 0) | (u > width - 1) | (v < 0) | (v > height - 1)
@@ -286,12 +291,12 @@ def render_sequence(
     markers = np.asarray(markers_from_joints(jnp.asarray(joints)))
     groundtruth = {
         "markers": markers,
-        "marker_names": np.array(sk.MARKER_NAMES),
+        "marker_names": np.array(MARKER_NAMES),
         "pose": pose,
         "heading": heading,
         "pelvis": pelvis,
         "joints": joints,
-        "joint_names": np.array(sk.JOINT_NAMES),
+        "joint_names": np.array(JOINT_NAMES),
         **{f"skeleton_{k}": np.asarray(v, np.float64) for k, v in skeleton._asdict().items()},
     }
     noise_name = noise if isinstance(noise, str) else "custom"
