@@ -4,8 +4,8 @@ Each module ``gcmfa/commands/<verb>.py`` defines ``add_parser(subparsers)``, whi
 sub-command and sets ``func`` (called with the parsed arguments; returns the exit status).
 :func:`main` imports only the module of the verb it is given (all of them for ``--help``), so
 ``gcmfa data list`` does not import NumPyro, ArviZ and scikit-learn for ``fit`` and ``compare``.
-Bad input (:class:`gcmfa.errors.InputError`, ``FileNotFoundError``, or arguments argparse refuses)
-prints one ``error:`` line and exits 2.
+Bad input (:class:`gcmfa.errors.InputError`, ``FileNotFoundError``, a file-system error on a path
+the user gave, or arguments argparse refuses) prints one ``error:`` line and exits 2.
 """
 
 from __future__ import annotations
@@ -68,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, FileNotFoundError, NotImplementedError) as err:
         msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         print(f"gcmfa {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a file-system error on a path the user gave (a folder, no space)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"gcmfa {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"gcmfa {args.command}: interrupted", file=sys.stderr)

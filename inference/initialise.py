@@ -160,7 +160,7 @@ def initialise(
       eigen_solver: LLE eigen-solver (``"dense"`` for small N / tests).
     """
     if method not in METHODS:
-        raise InputError(f"--init: unknown method {method!r} (choose from {', '.join(METHODS)})")
+        raise ValueError(f"init method must be one of {METHODS}, got {method!r}")
     if method == "lle":
         z = lle_coordinates(
             x, latent_dim, n_neighbors=n_neighbors, eigen_solver=eigen_solver, seed=seed

@@ -12,15 +12,30 @@ A marker that is NaN in either array is skipped (HumanEva's disabled joints); a 
 usable marker is left out of the sequence statistics and reported as NaN (``null`` in JSON).
 The standard deviation is the population one (``np.std``, ddof=0), as Matlab's ``std(x, 1)``;
 HumanEva's example scripts print ``mean`` and ``std`` of the per-frame errors.
+
+A RESULT file is read once, by :func:`load_result` (:func:`check_result`: finite markers, the
+optional arrays of :data:`RESULT_ARRAYS` of the right dtype, shape and range, increasing frames,
+a header of this format); ``gcmfa track`` checks what it writes with the same function.
+:func:`evaluate_result` refuses a result whose marker count differs from the ground truth's or
+whose frames do not index it.
 """
 
 from __future__ import annotations
 
+import json
 from typing import NamedTuple
 
 import numpy as np
 
 from gcmfa.errors import InputError
+from gcmfa.tracking.mocap.skeleton import POSE_DIM
+from gcmfa.tracking.observe.arrays import (
+    MAX_ANGLE_RAD,
+    MAX_FRAMES,
+    MAX_WORLD_MM,
+    check_array,
+    read_npz,
+)
 
 
 class SequenceError(NamedTuple):
@@ -99,23 +114,83 @@ def error_summary(err: SequenceError) -> dict:
     }
 
 
-def load_result(path) -> dict:
-    """Read a tracking result ``.npz`` (``markers`` (T, 15, 3), ``pose``, ``pelvis``, ...).
+RESULT_FORMAT = "gcmfa-track-result"
+RESULT_FORMAT_VERSION = 1
+MAX_SECONDS = 1e9  # a wall time (s) no run reaches: 31 years
+
+#: The arrays of a RESULT file (``gcmfa track``) besides ``markers`` (T, M, 3), each optional:
+#: key -> (kind, shape, bounds) as :func:`gcmfa.tracking.observe.arrays.check_array` takes.
+RESULT_ARRAYS = {
+    "frames": ("int", ("T",), {"low": 0, "high": MAX_FRAMES - 1}),
+    "pose": ("real", ("T", POSE_DIM), {"bound": MAX_ANGLE_RAD}),
+    "pelvis": ("real", ("T", 3), {"bound": MAX_WORLD_MM}),
+    "heading": ("real", ("T",), {"bound": MAX_ANGLE_RAD}),
+    "observed": ("bool", ("T",), {}),
+    "seconds": ("real", ("T",), {"low": 0, "high": MAX_SECONDS}),
+    "seconds_per_frame": ("real", (), {"low": 0, "high": MAX_SECONDS}),
+    "setup_seconds": ("real", (), {"low": 0, "high": MAX_SECONDS}),
+    "method": ("str", (), {}),
+}
+
+
+def check_result(result, where: str) -> dict:
+    """Check a tracking result (a RESULT file's arrays, or what ``gcmfa track`` is about to write)
+    and return its arrays converted.
+
+    ``markers`` (T, M, 3) is required and must be finite (a tracker estimates every marker of
+    every frame; HumanEva's disabled markers are NaN in the ground truth, never in a result).
+    The arrays of :data:`RESULT_ARRAYS` are optional but checked when present; ``frames`` are
+    distinct and increasing. A ``header`` must be the JSON object of this format and version.
+    Other arrays are passed through unchecked.
+
+    Args:
+      result: a mapping of arrays or a NamedTuple (``TrackedSequence``).
+      where: the file, for messages.
 
     Raises:
-      InputError: unreadable, or without a (T, M, 3) ``markers`` array.
+      InputError: a missing ``markers``, a wrong dtype or shape, non-finite or out-of-range
+        values, frames out of order, or a header of another format.
     """
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            out = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such result file") from None
-    except (OSError, ValueError, EOFError) as err:
-        raise InputError(f"{path}: cannot read a result .npz ({err})") from err
-    m = out.get("markers")
-    if m is None or m.ndim != 3 or m.shape[-1] != 3:
-        raise InputError(f"{path}: expected an array 'markers' of shape (T, M, 3)")
+    if hasattr(result, "_asdict"):  # a NamedTuple
+        result = result._asdict()
+    if "markers" not in result:
+        raise InputError(f"{where}: expected an array 'markers' of shape (T, M, 3)")
+    out = dict(result)
+    dims = {}
+    out["markers"] = check_array(result["markers"], "markers", where, shape=("T", "M", 3),
+                                 dims=dims, bound=MAX_WORLD_MM)  # fmt: skip
+    if dims["T"] < 1 or dims["M"] < 1:
+        raise InputError(f"{where}: 'markers' has no frame or no marker, shape {dims}")
+    for key, (kind, shape, bounds) in RESULT_ARRAYS.items():
+        if key in result:
+            out[key] = check_array(result[key], key, where, kind=kind, shape=shape, dims=dims,
+                                   **bounds)  # fmt: skip
+    if "frames" in out and np.any(np.diff(out["frames"]) <= 0):
+        raise InputError(f"{where}: 'frames' must be increasing frame indices")
+    if "header" in result:
+        header = check_array(result["header"], "header", where, kind="str")
+        try:
+            meta = json.loads(str(header))
+        except (ValueError, RecursionError):
+            meta = None
+        if not isinstance(meta, dict) or meta.get("format") != RESULT_FORMAT:
+            raise InputError(f"{where}: not a {RESULT_FORMAT} file (its header)")
+        version = meta.get("format_version")
+        if isinstance(version, bool) or version != RESULT_FORMAT_VERSION:
+            raise InputError(
+                f"{where}: result format_version {version!r}, this gcmfa reads "
+                f"{RESULT_FORMAT_VERSION}"[:300]
+            )
     return out
+
+
+def load_result(path) -> dict:
+    """Read and check a tracking result ``.npz`` (:func:`check_result`).
+
+    Raises:
+      InputError: no such file, unreadable or truncated, or what :func:`check_result` refuses.
+    """
+    return check_result(read_npz(path, "result file"), str(path))
 
 
 def evaluate_result(result, groundtruth: dict, source: str = "result") -> SequenceError:
@@ -143,10 +218,11 @@ def evaluate_result(result, groundtruth: dict, source: str = "result") -> Sequen
         raise InputError(
             f"{source}: markers are {est.shape[1:]}, ground truth markers are {gt.shape[1:]}"
         )
-    if (
-        frames.shape[0] != est.shape[0]
-        or frames.min(initial=0) < 0
-        or (frames.size and frames.max() >= gt.shape[0])
-    ):
-        raise InputError(f"{source}: frames do not index the ground truth ({gt.shape[0]} frames)")
+    if frames.ndim != 1 or frames.shape[0] != est.shape[0]:
+        raise InputError(f"{source}: {frames.shape} frames for {est.shape[0]} estimates")
+    if frames.size and (frames.min() < 0 or frames.max() >= gt.shape[0]):
+        raise InputError(
+            f"{source}: frames {frames.min()}..{frames.max()} do not index the ground truth "
+            f"({gt.shape[0]} frames)"
+        )
     return sequence_error(est, gt[frames], frames)

@@ -14,6 +14,14 @@ dynamics, per-frame pose change, pose bounds, a pose subsample for the APF/GPLVM
 with ``pose`` [``pelvis``, ``heading``]) writes it; the Table 6 experiment writes it when it fits
 the model. Without it, poses sampled from the fitted GCMFA itself stand in for the training poses
 and the root dynamics default to undamped constant velocity (a warning says so).
+
+Inputs are checked where they are read, each by one reader: the sequence folder by
+:func:`~gcmfa.tracking.observe.sequence.open_sequence` and ``read_groundtruth``; a training
+``.npz`` by :func:`load_training_clips` (readable, ``pose``, ``pelvis`` and ``heading`` together
+or not at all) and its arrays by :func:`~gcmfa.tracking.filters.base.tracking_prior_from_clips`
+(finite real (T, D) clips of one D, 2 frames for the pose change, 3 for the root dynamics); the
+cache by :func:`~gcmfa.tracking.filters.base.load_tracking_prior`. Each refusal is one
+:class:`~gcmfa.errors.InputError` naming the file.
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from gcmfa.tracking.filters.base import (
 from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
 from gcmfa.tracking.mocap.poses import load_file
 from gcmfa.tracking.mocap.skeleton import POSE_DIM, Skeleton, default_skeleton, make_skeleton
+from gcmfa.tracking.observe.arrays import read_npz
 from gcmfa.tracking.observe.body import body_from_skeleton
 from gcmfa.tracking.observe.likelihood import make_log_likelihood_fn
 from gcmfa.tracking.observe.observations import load_frame
@@ -107,25 +116,35 @@ def prior_from_model_samples(params: GCMFAParams, num: int = 500, seed: int = 0)
     )
 
 
-def load_training_clips(sources) -> tuple[list, list, list]:
-    """Poses, pelvis and heading clips from mocap files or ``.npz`` files.
+def load_training_clips(sources) -> tuple[list, list, list, list]:
+    """Poses, pelvis and heading clips from mocap files or ``.npz`` files, with their names.
 
-    A ``.npz`` holds ``pose`` (T, D) and optionally ``pelvis`` (T, 3), ``heading`` (T,) (one clip).
-    Mocap files are read by :func:`gcmfa.tracking.mocap.poses.load_file` at 60 Hz.
+    A ``.npz`` holds ``pose`` (T, D) and optionally both ``pelvis`` (T, 3) and ``heading`` (T,)
+    (one clip); one of the two alone is refused. Mocap files are read by
+    :func:`gcmfa.tracking.mocap.poses.load_file` at 60 Hz. The arrays are checked by
+    :func:`gcmfa.tracking.filters.base.tracking_prior_from_clips`, which names each file.
+
+    Returns:
+      (poses, pelvis, heading, names); pelvis and heading are ``None`` unless every clip has a
+      root trajectory.
+
+    Raises:
+      InputError: no source, an unreadable or truncated file, a ``.npz`` without ``pose``.
     """
-    poses, pelvis, heading = [], [], []
+    sources = list(sources or [])
+    if not sources:
+        raise InputError("--train: no training file given")
+    poses, pelvis, heading, names = [], [], [], []
     for src in sources:
         path = Path(src)
-        if path.suffix == ".npz":
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    arrays = {k: z[k] for k in z.files}
-            except (OSError, ValueError, EOFError) as err:
-                raise InputError(f"{path}: cannot read ({err})") from err
+        if path.suffix.lower() == ".npz":
+            arrays = read_npz(path, "training .npz")
             if "pose" not in arrays:
                 raise InputError(f"{path}: expected an array 'pose' (T, D)")
+            if ("pelvis" in arrays) != ("heading" in arrays):
+                raise InputError(f"{path}: give both 'pelvis' (T, 3) and 'heading' (T,) or neither")
             poses.append(arrays["pose"])
-            if "pelvis" in arrays and "heading" in arrays:
+            if "pelvis" in arrays:
                 pelvis.append(arrays["pelvis"])
                 heading.append(arrays["heading"])
         else:
@@ -133,22 +152,31 @@ def load_training_clips(sources) -> tuple[list, list, list]:
             poses.append(m.pose)
             pelvis.append(m.pelvis)
             heading.append(m.heading)
+        names.append(str(path))
     if len(pelvis) != len(poses):
         pelvis, heading = None, None
-    return poses, pelvis, heading
+    return poses, pelvis, heading, names
 
 
-def get_tracking_prior(model_path, params: GCMFAParams, train=None) -> TrackingPrior:
-    """The tracking prior: from ``train`` sources (and cached), the cache, or model samples."""
+def get_tracking_prior(
+    model_path, params: GCMFAParams, train=None, *, write_cache: bool = True
+) -> TrackingPrior:
+    """The tracking prior: from ``train`` sources (and cached), the cache, or model samples.
+
+    Args:
+      write_cache: with ``train``, write ``MODEL.tracking.npz`` now (``gcmfa track`` writes it
+        itself once tracking has succeeded, with :func:`write_tracking_prior`).
+    """
     cache = tracking_prior_path(model_path)
     if train:
-        poses, pelvis, heading = load_training_clips(train)
-        prior = tracking_prior_from_clips(poses, pelvis, heading)
+        poses, pelvis, heading, names = load_training_clips(train)
+        prior = tracking_prior_from_clips(poses, pelvis, heading, sources=names)
         if prior.pose_dim != params.obs_dim:
             raise InputError(
                 f"--train: poses have {prior.pose_dim} numbers, the model {params.obs_dim}"
             )
-        save_tracking_prior(cache, prior, {"sources": [str(s) for s in train]})
+        if write_cache:
+            write_tracking_prior(model_path, prior, train)
         return prior
     if cache.exists():
         prior = load_tracking_prior(cache)
@@ -161,6 +189,13 @@ def get_tracking_prior(model_path, params: GCMFAParams, train=None) -> TrackingP
         stacklevel=2,
     )
     return prior_from_model_samples(params)
+
+
+def write_tracking_prior(model_path, prior: TrackingPrior, train) -> Path:
+    """Cache a prior learned from ``train`` as ``MODEL.tracking.npz`` (atomic)."""
+    cache = tracking_prior_path(model_path)
+    save_tracking_prior(cache, prior, {"sources": [str(s) for s in train]})
+    return cache
 
 
 def sequence_skeleton(gt):
@@ -204,7 +239,13 @@ def track_sequence(
 ) -> TrackedSequence:
     """Track a sequence folder with the registered tracker ``method``.
 
+    The sequence is opened and checked whole (:func:`gcmfa.tracking.observe.sequence.open_sequence`,
+    :func:`~gcmfa.tracking.observe.sequence.read_groundtruth`) before anything is built; a frame's
+    images are decoded when the tracker reaches it (a damaged one raises
+    :class:`~gcmfa.errors.InputError` then).
+
     Args:
+      seq_path: the sequence folder, or an open :class:`~gcmfa.tracking.observe.sequence.Sequence`.
       config: the tracker's config (an instance of its spec's ``config_type``; default its
         defaults); ``num_particles`` overrides the particles of a config that has them.
       observations: the sequence's observations, if already read (:func:`load_observations`).
@@ -213,16 +254,18 @@ def track_sequence(
       :class:`TrackedSequence`.
     """
     check_pose_dim(params, str(model_path or "model"))
-    seq = open_sequence(seq_path)
+    seq = open_sequence(seq_path)  # the whole folder is checked here, before any tracking work
     gt = read_groundtruth(seq)
+    if init_from_groundtruth and gt is None:
+        raise InputError(f"{seq.root}: --init-from-groundtruth needs groundtruth.npz")
+    if num_frames is not None and num_frames < 1:
+        raise InputError(f"num_frames: must be at least 1, got {num_frames}")
     skeleton = sequence_skeleton(gt)
     cameras = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), seq.cameras)
     log_lik = make_log_likelihood_fn(skeleton, cameras, body_from_skeleton(skeleton))
     obs = observations if observations is not None else iter_observations(seq, num_frames, seed)
     start = None
     if init_from_groundtruth:
-        if gt is None:
-            raise InputError(f"{seq_path}: --init-from-groundtruth needs groundtruth.npz")
         start = TrackEstimate(gt["pose"][0], gt["heading"][0], gt["pelvis"][0])
     tic = time.perf_counter()
     context = BuildContext(log_lik, params, prior, cameras, model_path)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gcmfa.atomic import atomic_file
+from gcmfa.atomic import atomic_file, check_output_file
+from gcmfa.commands.inputs import check_seed
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap import datasets, poses
 from gcmfa.tracking.mocap.formats import MOCAP_SUFFIXES
@@ -40,6 +41,7 @@ def add_parser(subparsers) -> None:
     pe.add_argument("--split", choices=("train", "test"), help="split (for an action)")
     pe.add_argument("--asf", help="the ASF skeleton of an AMC file")
     pe.add_argument("--out", required=True, help="output .npz file")
+    pe.add_argument("--force", action="store_true", help="replace the output file if it exists")
     pe.add_argument("--heading-in-pose", action="store_true",
                     help="put the heading into x (full root exp-map, as the paper)")  # fmt: skip
     pe.add_argument("--native-rate", action="store_true", help="do not resample to 60 Hz")
@@ -84,6 +86,11 @@ def _check_finite(data, where):
 
 
 def run_export(args: argparse.Namespace) -> int:
+    check_seed(args.seed)
+    out = Path(args.out)
+    if out.suffix.lower() != ".npz":
+        raise InputError(f"{out}: --out must end in .npz")
+    check_output_file(out, force=args.force)
     src = args.source
     target = None if args.native_rate else datasets.TARGET_FPS
     if src in datasets.ACTIONS:
@@ -109,9 +116,6 @@ def run_export(args: argparse.Namespace) -> int:
             "(.bvh, .amc with --asf, DeepMimic .txt)"
         )
     _check_finite(data, src)
-    out = Path(args.out)
-    if out.suffix.lower() != ".npz":
-        raise InputError(f"{out}: --out must end in .npz")
     arrays = export_arrays(data, args.heading_in_pose)
     with atomic_file(out) as tmp:
         np.savez(tmp, **arrays)

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmfa.atomic import check_output_dir, mark_output_dir
 from gcmfa.commands.data import export_action
+from gcmfa.commands.inputs import check_seed
 from gcmfa.errors import InputError
 from gcmfa.experiments import scurve
 from gcmfa.experiments.table6 import format_tables, run_table6
@@ -38,6 +40,9 @@ def add_parser(subparsers) -> None:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    p.add_argument(
+        "--force", action="store_true", help="write over an earlier demo output in --out"
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true", default=True, help="quick mode (default)")
     mode.add_argument("--full", action="store_true", help="every action at full size")
@@ -81,9 +86,11 @@ def run(args) -> int:
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
         raise InputError(f"--stages: unknown stage(s) {', '.join(unknown)} (choose from {STAGES})")
+    if not stages:
+        raise InputError(f"--stages: no stage given (choose from {STAGES})")
+    check_seed(args.seed)
     quick = not args.full
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = mark_output_dir(check_output_dir(args.out, command="demo", force=args.force), "demo")
     summary = {"mode": "quick" if quick else "full", "out": str(out), "stages": {}}
     for stage in stages:
         t0 = time.perf_counter()

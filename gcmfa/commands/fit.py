@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcmfa.atomic import atomic_file
-from gcmfa.commands.inputs import load_data, validate_structure_args
+from gcmfa.atomic import atomic_file, check_output_file
+from gcmfa.commands.inputs import check_seed, load_data, validate_structure_args
 from gcmfa.errors import InputError
 from gcmfa.inference.fit import FIT_METHODS, FitOptions
 from gcmfa.inference.initialise import METHODS as INIT_METHODS
@@ -39,6 +39,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("fit", help="learn a VBGCMFA (model selection of S and d)")
     p.add_argument("data", metavar="DATA", help=".npy / .npz (X or pose) / .csv of shape (N, D)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--force", action="store_true", help="replace MODEL if it exists")
     p.add_argument(
         "--max-components",
         type=int,
@@ -96,6 +97,7 @@ def add_parser(subparsers) -> None:
     e.add_argument("model", metavar="MODEL")
     e.add_argument("data", metavar="DATA")
     e.add_argument("--out", required=True, metavar="G.npy")
+    e.add_argument("--force", action="store_true", help="replace G.npy if it exists")
     e.add_argument("--seed", type=int, default=0, help="unused (deterministic)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=run_embed)
@@ -104,6 +106,7 @@ def add_parser(subparsers) -> None:
     r.add_argument("model", metavar="MODEL")
     r.add_argument("latent", metavar="G.npy")
     r.add_argument("--out", required=True, metavar="X.npy")
+    r.add_argument("--force", action="store_true", help="replace X.npy if it exists")
     r.add_argument("--seed", type=int, default=0, help="unused (deterministic)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=run_reconstruct)
@@ -165,6 +168,7 @@ def fit_options(args, method) -> FitOptions:
 def run_fit(args) -> int:
     method = FIT_METHODS[args.method]
     options = fit_options(args, method)
+    check_output_file(args.out, force=args.force)
     x, layout = load_data(args.data)
     if args.init == "lle" and x.shape[0] <= options.n_neighbors + 1:
         raise InputError(f"{args.data}: too few rows for LLE ({x.shape[0]})")
@@ -182,7 +186,10 @@ def run_fit(args) -> int:
         "obs_dim": int(x.shape[1]),
     }
     if not all(np.all(np.isfinite(np.asarray(a))) for a in fitted.params):
-        raise RuntimeError("the fit produced non-finite parameters")
+        raise InputError(
+            f"{args.data}: the fit diverged (non-finite parameters); rescale the data or try "
+            "--dtype float64"
+        )
     save_model(args.out, fitted)
     summary = dict(out.summary)
     summary.update(seconds=seconds, out=str(args.out), method=args.method)
@@ -201,7 +208,15 @@ def _params_jnp(params):
     return type(params)(*(jnp.asarray(a) for a in params))
 
 
+def _finite_output(a: np.ndarray, what: str) -> np.ndarray:
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{what}: the result is not finite (values too large for the model's dtype)")
+    return a
+
+
 def run_embed(args) -> int:
+    check_seed(args.seed)
+    check_output_file(args.out, force=args.force)
     fitted = load_model(args.model)
     x, _ = load_data(args.data, min_rows=1)
     if x.shape[1] != fitted.params.obs_dim:
@@ -210,7 +225,7 @@ def run_embed(args) -> int:
         )
     if np.asarray(fitted.params.means).dtype == np.float64:
         jax.config.update("jax_enable_x64", True)
-    g = np.asarray(data_to_latent(_params_jnp(fitted.params), x).mean)
+    g = _finite_output(np.asarray(data_to_latent(_params_jnp(fitted.params), x).mean), args.data)
     with atomic_file(args.out) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, g)
@@ -220,6 +235,8 @@ def run_embed(args) -> int:
 
 
 def run_reconstruct(args) -> int:
+    check_seed(args.seed)
+    check_output_file(args.out, force=args.force)
     fitted = load_model(args.model)
     g, _ = load_data(args.latent, min_rows=1)
     if g.shape[1] != fitted.params.latent_dim:
@@ -229,7 +246,7 @@ def run_reconstruct(args) -> int:
         )
     if np.asarray(fitted.params.means).dtype == np.float64:
         jax.config.update("jax_enable_x64", True)
-    x = np.asarray(latent_to_data(_params_jnp(fitted.params), g))
+    x = _finite_output(np.asarray(latent_to_data(_params_jnp(fitted.params), g)), args.latent)
     with atomic_file(args.out) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, x)

@@ -16,10 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmfa.atomic import check_output_dir
+from gcmfa.commands.inputs import check_positive, check_seed
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap.lookup import load_motion
+from gcmfa.tracking.observe.body import check_body_variation
 from gcmfa.tracking.observe.camera import default_rig, read_cal, stack_cameras
 from gcmfa.tracking.observe.render import render_sequence
+from gcmfa.tracking.observe.sequence import check_camera_names
 
 NOISE_CHOICES = ("none", "light", "realistic", "heavy")
 
@@ -40,6 +44,11 @@ def add_parser(subparsers) -> None:
         help="a .bvh file, an .amc file (with --asf), a DeepMimic clip, or ACTION:CLIP",
     )
     p.add_argument("--out", required=True, metavar="SEQ", help="output sequence folder")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace SEQ if it is an earlier output of gcmfa render (no other folder is replaced)",
+    )
     p.add_argument("--asf", default=None, help="ASF skeleton of an AMC motion")
     p.add_argument(
         "--cameras",
@@ -104,15 +113,23 @@ def parse_frames(text: str | None, num_frames: int) -> tuple[int, int]:
 def run(args) -> int:
     if args.width < 16 or args.height < 16:
         raise InputError("--width/--height: images must be at least 16x16 pixels")
-    motion, source = load_motion(args.mocap, args.asf, args.fps)
-    start, stop = parse_frames(args.frames, motion.num_frames)
-    if args.cameras:
+    check_seed(args.seed)
+    check_positive(args.fps, "--fps")
+    try:
+        check_body_variation(args.body_variation)
+    except InputError as err:
+        raise InputError(f"--body-variation: {err}") from None
+    check_output_dir(args.out, command="render", force=args.force)
+    if args.cameras:  # the calibration first: it is cheap and the mocap is not
         names = [Path(f).stem for f in args.cameras]
         if len(set(names)) != len(names):
             raise InputError("--cameras: two calibration files have the same name")
+        names = check_camera_names(names, "--cameras")
         cameras = stack_cameras([read_cal(f) for f in args.cameras])
     else:
         names, cameras = default_rig(args.width, args.height)  # same views at any size
+    motion, source = load_motion(args.mocap, args.asf, args.fps)
+    start, stop = parse_frames(args.frames, motion.num_frames)
     meta = render_sequence(
         args.out,
         np.asarray(motion.pose)[start:stop],
@@ -131,6 +148,7 @@ def run(args) -> int:
         recentre=not args.no_recentre,
         first_frame=start,
         progress=sys.stderr.isatty(),
+        force=args.force,
     )
     summary = {
         "out": str(args.out),

@@ -2,21 +2,47 @@
 
 The methods are the trackers of :mod:`gcmfa.tracking.filters.registry`, read when the parser is
 built (``mht``: the paper's MHT, the default; ``apf`` and ``gplvm``: the baselines).
+
+Bad input is refused with one ``error:`` line before any tracking work: the flags and the output
+path, the model (:func:`gcmfa.inference.io.load_model`), the sequence folder as a whole
+(:func:`gcmfa.tracking.observe.sequence.open_sequence`, ``read_groundtruth``), ``--frames``
+beyond the sequence, and the training sources or the ``MODEL.tracking.npz`` cache. A frame whose
+images turn out damaged when decoded stops tracking with one line too. RESULT (and, with
+``--train``, the cache) is written only after tracking, and only if every estimate is finite
+(:func:`gcmfa.tracking.evaluate.check_result`, the check ``gcmfa evaluate`` reads it with).
 """
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
-from gcmfa.atomic import atomic_file
+from gcmfa.atomic import atomic_file, check_output_file
+from gcmfa.commands.inputs import check_seed
 from gcmfa.errors import InputError
 from gcmfa.inference.io import load_model
-from gcmfa.tracking.evaluate import evaluate_result
+from gcmfa.tracking.evaluate import (
+    RESULT_FORMAT,
+    RESULT_FORMAT_VERSION,
+    check_result,
+    error_summary,
+    evaluate_result,
+)
 from gcmfa.tracking.filters import registry
-from gcmfa.tracking.observe.sequence import read_groundtruth
-from gcmfa.tracking.track import check_pose_dim, get_tracking_prior, track_sequence
+from gcmfa.tracking.observe.sequence import open_sequence, read_groundtruth
+from gcmfa.tracking.track import (
+    check_pose_dim,
+    get_tracking_prior,
+    track_sequence,
+    tracking_prior_path,
+    write_tracking_prior,
+)
+
+#: The most particles ``--particles`` may ask for (each frame scores every particle in every
+#: camera; the defaults are a few hundred).
+MAX_PARTICLES = 100_000
 
 
 def _method_help() -> str:
@@ -52,6 +78,7 @@ def add_parser(subparsers) -> None:
         "--method", choices=registry.names(), default=registry.names("ours")[0], help=_method_help()
     )
     p.add_argument("--out", required=True, metavar="RESULT", help="result .npz")
+    p.add_argument("--force", action="store_true", help="replace RESULT if it exists")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
         "--init-from-groundtruth",
@@ -75,17 +102,34 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
+    # Everything the command reads is checked before any tracking work: flags, the output path,
+    # the model, the whole sequence folder, the training sources or the prior cache. Nothing is
+    # written unless tracking succeeds with finite estimates (RESULT, then MODEL.tracking.npz).
+    check_seed(args.seed)
+    out = check_output_file(args.out, force=args.force).resolve()
+    readers = [args.model, tracking_prior_path(args.model), *(args.train or [])]
+    if any(out == Path(p).resolve() for p in readers):
+        raise InputError(f"{args.out}: is an input of this command (the model, its tracking "
+                         "prior or a --train file); give another --out")  # fmt: skip
     if args.frames is not None and args.frames < 1:
         raise InputError("--frames: must be at least 1")
-    if args.particles is not None and args.particles < 2:
-        raise InputError("--particles: must be at least 2")
+    if args.particles is not None and not 2 <= args.particles <= MAX_PARTICLES:
+        raise InputError(f"--particles: must be in [2, {MAX_PARTICLES}], got {args.particles}")
     fitted = load_model(args.model)
     params = fitted.params
     check_pose_dim(params, str(args.model))
-    prior = get_tracking_prior(args.model, params, args.train)
+    seq = open_sequence(args.seq)
+    gt = read_groundtruth(seq)
+    if args.init_from_groundtruth and gt is None:
+        raise InputError(f"{args.seq}: --init-from-groundtruth needs groundtruth.npz")
+    if args.frames is not None and args.frames > seq.num_frames:
+        raise InputError(f"--frames: {args.frames}, but {args.seq} has {seq.num_frames} frames")
+    if args.train:
+        check_output_file(tracking_prior_path(args.model), force=True)  # a cache: replaced
+    prior = get_tracking_prior(args.model, params, args.train, write_cache=False)
     result = track_sequence(
         params,
-        args.seq,
+        seq,
         args.method,
         prior,
         model_path=args.model,
@@ -96,21 +140,24 @@ def run(args) -> int:
         progress=True,
     )
     header = {
-        "format": "gcmfa-track-result",
-        "format_version": 1,
+        "format": RESULT_FORMAT,
+        "format_version": RESULT_FORMAT_VERSION,
         "method": args.method,
         "model": str(args.model),
         "seq": str(args.seq),
         "seed": args.seed,
         "init": "groundtruth" if args.init_from_groundtruth else "silhouettes",
     }
+    arrays = {"header": np.asarray(json.dumps(header)), "method": np.asarray(args.method),
+              **result._asdict()}  # fmt: skip
+    try:
+        check_result(arrays, f"{args.out}")
+    except InputError as err:  # a diverged tracker: nothing non-finite is written
+        raise InputError(f"{args.method} on {args.seq}: nothing written, {err}") from None
     with atomic_file(args.out) as tmp:
-        np.savez(
-            tmp,
-            header=np.asarray(json.dumps(header)),
-            method=np.asarray(args.method),
-            **result._asdict(),
-        )
+        np.savez(tmp, **arrays)
+    if args.train:
+        write_tracking_prior(args.model, prior, args.train)
     summary = {
         **header,
         "out": str(args.out),
@@ -118,15 +165,15 @@ def run(args) -> int:
         "predicted_only_frames": int((~result.observed).sum()),
         "seconds_per_frame": float(result.seconds_per_frame),
     }
-    gt = read_groundtruth(args.seq)
     if gt is not None:
-        err = evaluate_result(result, gt, str(args.out))
-        summary["mean_mm"] = err.mean_mm
-        summary["sd_mm"] = err.sd_mm
+        err = error_summary(evaluate_result(result, gt, str(args.out)))
+        summary["mean_mm"] = err["mean_mm"]  # None where no frame has a ground-truth marker
+        summary["sd_mm"] = err["sd_mm"]
     if args.json:
         print(json.dumps(summary))
     else:
-        extra = f", mean error {summary['mean_mm']:.1f} mm" if "mean_mm" in summary else ""
+        mean = summary.get("mean_mm")
+        extra = f", mean error {mean:.1f} mm" if mean is not None else ""
         print(
             f"tracked {summary['frames']} frames with {args.method} "
             f"({summary['seconds_per_frame']:.3f} s/frame{extra}) -> {args.out}"

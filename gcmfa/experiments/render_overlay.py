@@ -52,6 +52,7 @@ def run(
         seed=seed,
         source=clip_id,
         first_frame=start,
+        force=True,  # this experiment's own sequence, rendered again by every run
     )
     n = meta["frames"]
     if overlay_frames is None:

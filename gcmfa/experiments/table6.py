@@ -245,6 +245,7 @@ def _render_test(
         seed=seed,
         body_variation=body_variation,
         source=clip.clip_id,
+        force=True,  # the run's own clip, rendered again by every run
     )
     return seq
 

@@ -45,7 +45,7 @@ def _posterior(rng, k=4, d=2, dd=4, noise_point=False):
         latent_precision=QGamma(g(k, d), g(k, d)),
         noise_precision=noise,
         active=np.array([True, True, False, True]),
-        active_dims=np.array([True, False]),
+        active_dims=np.array([True, True]),
     )
 
 
@@ -150,3 +150,104 @@ def test_failed_write_leaves_nothing(tmp_path):
     with pytest.raises(TypeError):
         save_model(tmp_path / "m.npz", fitted)
     assert list(tmp_path.iterdir()) == []
+
+
+def _with_posterior(tmp_path, name="m.npz"):
+    rng = np.random.default_rng(7)
+    fitted = FittedModel(params=_params(rng), posterior=_posterior(rng))
+    return save_model(tmp_path / name, fitted)
+
+
+def _edit(path, out, edit):
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(str(arrays["header"]))
+    edit(header, arrays)
+    arrays["header"] = np.array(json.dumps(header))
+    np.savez(out, **arrays)
+    return out
+
+
+@pytest.mark.parametrize(
+    "node",
+    [
+        {"type": "mkdir", "fields": {"path": {"array": "posterior.active"}}},
+        {"class": ["gcmfa.atomic", "os.mkdir"], "fields": {"path": {"array": "posterior.active"}}},
+        {"type": "os.system", "fields": {}},
+        {"type": "Posterior", "fields": {"weights": {"type": "print", "fields": {}}}},
+    ],
+)
+def test_a_header_cannot_name_a_callable(tmp_path, monkeypatch, node):
+    """The issue's dangerous case: a header naming any callable is refused; nothing is called."""
+    path = _with_posterior(tmp_path)
+    bad = _edit(path, tmp_path / "evil.npz", lambda h, a: h.update(posterior=node))
+    calls = []
+    monkeypatch.setattr("os.mkdir", lambda *a, **k: calls.append(a))
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError, match="posterior"):
+        load_model(bad)
+    assert calls == []
+
+
+def test_version_1_files_are_migrated_and_only_to_known_types(tmp_path):
+    path = _with_posterior(tmp_path)
+
+    def to_v1(node):
+        if isinstance(node, dict) and "type" in node:
+            return {
+                "class": ["gcmfa.inference.posterior", node["type"]],
+                "fields": {k: to_v1(v) for k, v in node["fields"].items()},
+            }
+        return node
+
+    v1 = _edit(path, tmp_path / "v1.npz",
+               lambda h, a: h.update(format_version=1, posterior=to_v1(h["posterior"])))  # fmt: skip
+    back = load_model(v1)
+    assert type(back.posterior) is Posterior and back.meta["format_version"] == 1
+    np.testing.assert_array_equal(back.posterior.loadings.mean, load_model(path).posterior.loadings.mean)
+
+    def elsewhere(h, a):
+        h.update(format_version=1, posterior=to_v1(h["posterior"]))
+        h["posterior"]["class"] = ["gcmfa.tracking.mocap.skeleton", "Posterior"]
+
+    with pytest.raises(InputError, match="posterior type"):
+        load_model(_edit(path, tmp_path / "v1bad.npz", elsewhere))
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda h, a: a.__setitem__("params.means", a["params.means"] * np.nan), "finite"),
+        (lambda h, a: a.__setitem__("params.noise_variances", a["params.noise_variances"] * np.inf),
+         "finite"),  # fmt: skip
+        (lambda h, a: a.__setitem__("params.weights", a["params.weights"] * 0.0), "weights"),
+        (lambda h, a: a.__setitem__("params.latent_variances", -a["params.latent_variances"]),
+         "latent variances"),  # fmt: skip
+        (lambda h, a: a.__setitem__("params.means", a["params.means"].astype(np.complex128)),
+         "dtype"),  # fmt: skip
+        (lambda h, a: a.__setitem__("params.means", np.full(a["params.means"].shape, "x")),
+         "dtype"),  # fmt: skip
+        (lambda h, a: h.update(num_components="3"), "num_components"),
+        (lambda h, a: h.update(history={"a": 1}), "history"),
+        (lambda h, a: h["posterior"]["fields"].pop("active"), "fields"),
+        (lambda h, a: h["posterior"]["fields"].update(extra={"array": "posterior.active"}),
+         "fields"),  # fmt: skip
+        (lambda h, a: h["posterior"]["fields"].update(active={"array": "params.means"}), "missing"),
+        (lambda h, a: a.__setitem__("posterior.centres.mean", a["posterior.centres.mean"] * np.nan),
+         "finite"),  # fmt: skip
+        (lambda h, a: a.__setitem__("posterior.active", np.ones(5, bool)), "shape"),
+    ],
+)
+def test_every_array_and_header_field_is_checked(tmp_path, edit, match):
+    path = _with_posterior(tmp_path)
+    with pytest.raises(InputError, match=match):
+        load_model(_edit(path, tmp_path / "bad.npz", edit))
+
+
+def test_a_single_array_is_not_a_model(tmp_path):
+    np.save(tmp_path / "x.npy", np.zeros((3, 3)))
+    with pytest.raises(InputError, match="single array"):
+        load_model(tmp_path / "x.npy")
+    (tmp_path / "d.npz").mkdir()
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "d.npz")

@@ -162,3 +162,46 @@ def test_default_rig_same_views_at_any_size():
     a = np.asarray(cm.project_all(full, pts))
     b = np.asarray(cm.project_all(half, pts))
     np.testing.assert_allclose((a + 0.5) / 2 - 0.5, b, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "index, value, match",
+    [
+        (0, "1e300", "focal lengths"),
+        (2, "-1e12", "principal point"),
+        (4, "1e5", "skew"),
+        (5, "1e300", "distortion"),
+        (21, "1e300", "translation"),
+    ],
+)
+def test_cal_values_beyond_any_camera_are_refused(tmp_path, index, value, match):
+    """Finite but absurd calibrations project to inf/NaN in float32; refused when read."""
+    nums = ["800", "800", "320", "240", "0", "0", "0", "0", "0", "0"]
+    nums += ["1", "0", "0", "0", "1", "0", "0", "0", "1", "0", "0", "4000"]
+    nums[index] = value
+    path = tmp_path / "big.cal"
+    path.write_text("\n".join(nums))
+    with pytest.raises(InputError, match=match):
+        cm.read_cal(path)
+
+
+def test_cal_device_folder_or_huge_file_is_refused(tmp_path):
+    (tmp_path / "zero.cal").symlink_to("/dev/zero")  # would never end if read
+    with pytest.raises(InputError, match="not a regular file"):
+        cm.read_cal(tmp_path / "zero.cal")
+    (tmp_path / "dir.cal").mkdir()
+    with pytest.raises(InputError, match="a folder"):
+        cm.read_cal(tmp_path / "dir.cal")
+    (tmp_path / "huge.cal").write_text("0 " * 100_000)
+    with pytest.raises(InputError, match="larger than"):
+        cm.read_cal(tmp_path / "huge.cal")
+
+
+def test_write_cal_refuses_a_camera_it_could_not_read_back(tmp_path, distorted_camera):
+    for bad in (
+        distorted_camera._replace(fc=np.array([np.nan, 800.0])),
+        distorted_camera._replace(R=2 * np.asarray(distorted_camera.R)),
+    ):
+        with pytest.raises(InputError):
+            cm.write_cal(tmp_path / "C1.cal", bad)
+    assert not any(tmp_path.iterdir())

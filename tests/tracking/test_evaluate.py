@@ -86,3 +86,126 @@ def test_evaluate_cli_json(tmp_path, capsys):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
     assert main(["evaluate", str(bad), str(seq)]) == 2
+
+
+# ----------------------------------------------------------------------------- hostile results
+
+
+def _result(t=5, **changes):
+    m = _markers(t)
+    arrays = {
+        "header": np.asarray(json.dumps({"format": "gcmfa-track-result", "format_version": 1})),
+        "method": np.asarray("mht"),
+        "markers": m,
+        "pose": np.zeros((t, 36)),
+        "pelvis": np.zeros((t, 3)),
+        "heading": np.zeros(t),
+        "frames": np.arange(t),
+        "observed": np.ones(t, bool),
+        "seconds": np.full(t, 0.1),
+        "seconds_per_frame": np.asarray(0.1),
+        "setup_seconds": np.asarray(1.0),
+    }
+    for k, v in changes.items():
+        if v is ...:
+            arrays.pop(k)
+        else:
+            arrays[k] = v
+    return arrays
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"markers": ...}, "expected an array 'markers'"),
+        ({"markers": np.full((5, 15, 3), "x")}, "'markers' must be a real number array"),
+        ({"markers": np.zeros((5, 15, 3), bool)}, "'markers' must be a real number array"),
+        ({"markers": np.full((5, 15, 3), np.nan)}, "'markers' holds 225 NaN"),
+        ({"markers": np.full((5, 15, 3), -np.inf)}, "NaN or infinite"),
+        ({"markers": np.full((5, 15, 3), 1e200)}, "beyond"),
+        ({"markers": np.zeros((0, 15, 3))}, "no frame"),
+        ({"frames": np.arange(5.0)}, "'frames' must be an integer array"),
+        ({"frames": np.array([0, 1, 1, 2, 3])}, "increasing"),
+        ({"frames": np.array([-1, 0, 1, 2, 3])}, "below 0"),
+        ({"frames": np.arange(4)}, "'frames' must have shape \\(5,\\)"),
+        ({"pose": np.full((5, 36), np.nan)}, "'pose' holds"),
+        ({"pose": np.zeros((5, 35))}, "'pose' must have shape \\(5, 36\\)"),
+        ({"pelvis": np.zeros((5, 2))}, "'pelvis' must have shape"),
+        ({"observed": np.ones(5)}, "'observed' must be a boolean array"),
+        ({"seconds": np.full(5, -1.0)}, "'seconds' holds values below 0"),
+        ({"header": np.asarray("{not json")}, "not a gcmfa-track-result file"),
+        ({"header": np.asarray("[1]")}, "not a gcmfa-track-result file"),
+        ({"header": np.asarray(json.dumps({"format": "other"}))}, "not a gcmfa-track-result"),
+        (
+            {
+                "header": np.asarray(
+                    json.dumps({"format": "gcmfa-track-result", "format_version": 9})
+                )
+            },
+            "format_version 9",
+        ),
+        ({"header": np.arange(3)}, "'header' must be a string array"),
+    ],
+)
+def test_result_defects_are_refused(tmp_path, changes, match):
+    from gcmfa.tracking.evaluate import load_result
+
+    np.savez(tmp_path / "r.npz", **_result(**changes))
+    with pytest.raises(InputError, match=match):
+        load_result(tmp_path / "r.npz")
+
+
+def test_unreadable_result_files_are_refused(tmp_path):
+    from gcmfa.tracking.evaluate import load_result
+
+    np.savez(tmp_path / "r.npz", **_result())
+    assert load_result(tmp_path / "r.npz")["markers"].shape == (5, 15, 3)
+    raw = (tmp_path / "r.npz").read_bytes()
+    for cut in (10, len(raw) // 2, len(raw) - 10):  # zipfile.BadZipFile and friends
+        (tmp_path / "cut.npz").write_bytes(raw[:cut])
+        with pytest.raises(InputError, match="cannot read this result file"):
+            load_result(tmp_path / "cut.npz")
+    np.savez(tmp_path / "obj.npz", markers=np.array([None] * 3, dtype=object))
+    with pytest.raises(InputError, match="holds Python objects"):
+        load_result(tmp_path / "obj.npz")
+    np.save(tmp_path / "one.npy", np.zeros((5, 15, 3)))
+    with pytest.raises(InputError, match="cannot read this result file"):
+        load_result(tmp_path / "one.npy")
+    with pytest.raises(InputError, match="not a file"):
+        load_result(tmp_path)
+
+
+def _gt_folder(path, markers):
+    path.mkdir()
+    t = len(markers)
+    np.savez(path / "groundtruth.npz", markers=markers, marker_names=np.array(["m"] * 15),
+             pose=np.zeros((t, 36)), heading=np.zeros(t), pelvis=np.zeros((t, 3)))  # fmt: skip
+    return path
+
+
+def test_evaluate_cli_refuses_frames_without_any_marker(tmp_path, capsys):
+    from gcmfa.cli import main
+
+    m = _markers(5)
+    m[:2] = np.nan  # the result's frames 0 and 1 have no ground-truth marker
+    seq = _gt_folder(tmp_path / "seq", m)
+    np.savez(tmp_path / "r.npz", **_result(2))
+    assert main(["evaluate", str(tmp_path / "r.npz"), str(seq)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no marker in the frames" in err[0]
+
+
+def test_evaluate_cli_checks_a_sequence_folder_whole(tmp_path, capsys):
+    from gcmfa.cli import main
+
+    seq = _gt_folder(tmp_path / "seq", _markers(5))
+    np.savez(tmp_path / "r.npz", **_result())
+    assert main(["evaluate", str(tmp_path / "r.npz"), str(seq)]) == 0  # groundtruth.npz alone
+    capsys.readouterr()
+    (seq / "meta.json").write_text(json.dumps({"fps": 60, "frames": 5, "cameras": ["C1"],
+                                               "width": 16, "height": 12}))  # fmt: skip
+    assert main(["evaluate", str(tmp_path / "r.npz"), str(seq)]) == 2  # no calibration, PNGs
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "C1.cal: calibration file missing" in err[0]
+    assert main(["evaluate", str(tmp_path / "r.npz"), str(tmp_path / "nope")]) == 2
+    assert "not a sequence folder" in capsys.readouterr().err

@@ -76,3 +76,29 @@ def test_cheap_count_of_a_window():
     path = ROOT / "cmu_asf_amc_subject02/02_05.amc"
     n, fps = formats.count_frames(path, "asf_amc")
     assert fps == 120.0 and formats.count_frames(path, "asf_amc", (1300, None)) == (n - 1300, fps)
+
+
+def test_an_asf_for_a_bvh_or_deepmimic_file_is_refused():
+    bvh = ROOT / FILES["bvh"][0]
+    with pytest.raises(InputError, match="--asf: only for an AMC motion"):
+        formats.format_of(bvh).find_skeleton(bvh, ROOT / FILES["asf_amc"][1])
+    dm = ROOT / FILES["deepmimic"][0]
+    with pytest.raises(InputError, match="--asf: only for an AMC motion"):
+        formats.format_of(dm).find_skeleton(dm, ROOT / FILES["asf_amc"][1])
+
+
+@pytest.mark.parametrize(
+    "header", ["Frames: 12\nFrame Time: abc\n", "Frames:\nFrame Time: 0.01\n", "Frames: 3\n"]
+)
+def test_cheap_count_of_a_bad_bvh_header_is_one_input_error(tmp_path, header):
+    text = (ROOT / FILES["bvh"][0]).read_text(encoding="latin-1")
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(text[: text.index("MOTION")] + "MOTION\n" + header, encoding="latin-1")
+    with pytest.raises(InputError, match=r"bad\.bvh: (missing or bad|frame time)"):
+        formats.count_frames(bad, "bvh_mb")
+
+
+def test_a_window_with_one_frame_is_refused_before_conversion():
+    path, skel = FILES["asf_amc"]
+    with pytest.raises(InputError, match=r"1 usable frame .*window 3:4.*at least 2"):
+        formats.read_rig(ROOT / path, ROOT / skel, frames=(3, 4))

@@ -1,5 +1,7 @@
 """Readers and the conversion to the shared skeleton: our FK reproduces each source's own FK."""
 
+import json
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -204,3 +206,131 @@ def test_every_clip_fk_exact_and_plausible(clip_id):
         # a one-frame rotation jump of >= 1 rad (HDM05 humerus twist flips) restarts the chart
         glitch = geo >= 1.0
         assert np.all((step < 1.0) | (geo > 0.5 * step) | near | glitch), clip_id
+
+
+# --- hostile files (issue 17): one InputError naming the file and the problem ---------------
+MB_BVH = ROOT / "cmu_bvh_mb_subject143/143_01.bvh"
+CMU_ASF = ROOT / "cmu_asf_amc_subject02/02.asf"
+CMU_AMC = ROOT / "cmu_asf_amc_subject02/02_01.amc"
+DM_CLIP = ROOT / "deepmimic_pybullet/humanoid3d_walk.txt"
+
+
+def _doctored(tmp_path, src, name, edit):
+    """A copy of ``src`` (latin-1, LF line endings) with ``edit(text) -> text`` applied."""
+    text = src.read_bytes().decode("latin-1").replace("\r\n", "\n")
+    new = edit(text)
+    assert new != text, "the edit changed nothing"
+    out = tmp_path / name
+    out.write_bytes(new.encode("latin-1"))
+    return out
+
+
+def _bvh_frames(text, n):
+    """The BVH text with only its first ``n`` frames (and ``Frames: n``)."""
+    head, _, motion = text.partition("MOTION")
+    lines = [ln for ln in motion.splitlines() if ln.strip()]
+    return head + f"MOTION\nFrames: {n}\n{lines[1]}\n" + "\n".join(lines[2 : 2 + n]) + "\n"
+
+
+def _refused(path, match, asf=None):
+    with pytest.raises(InputError, match=match) as err:
+        poses.load_file(path, asf=asf, target_fps=None)
+    msg = str(err.value)
+    assert (str(path) in msg or str(asf) in msg) and "\n" not in msg
+    return msg
+
+
+@pytest.mark.parametrize(
+    "inserted",
+    [
+        "End Site\n{\nOFFSET 0 0 0\n}\n",
+        "OFFSET 0 0 0\n",
+        "CHANNELS 3 Xrotation Yrotation Zrotation\n",
+    ],
+)
+def test_bvh_keyword_before_root(tmp_path, inserted):
+    bad = _doctored(tmp_path, MB_BVH, "early.bvh",
+                    lambda t: t.replace("HIERARCHY\n", "HIERARCHY\n" + inserted, 1))  # fmt: skip
+    _refused(bad, f"{inserted.split()[0]!r} before ROOT")
+
+
+def test_bvh_channels_before_offset_and_negative_count(tmp_path):
+    swap = _doctored(tmp_path, MB_BVH, "swap.bvh", lambda t: t.replace(
+        "\tOFFSET 0.00000 0.00000 0.00000\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
+        "Yrotation Xrotation \n", "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation "
+        "Xrotation \n\tOFFSET 0.00000 0.00000 0.00000\n", 1))  # fmt: skip
+    _refused(swap, "expected 'OFFSET' first in joint 'Hips', got 'CHANNELS'")
+    # a negative count used to move the parser backwards: a hang
+    neg = _doctored(tmp_path, MB_BVH, "neg.bvh",
+                    lambda t: t.replace("CHANNELS 3", "CHANNELS -2", 1))  # fmt: skip
+    _refused(neg, "bad CHANNELS count '-2' of joint 'LHipJoint'")
+
+
+def test_bvh_with_one_usable_frame(tmp_path):
+    # MotionBuilder release: frame 0 is the T-pose, so 2 frames leave 1
+    bad = _doctored(tmp_path, MB_BVH, "one.bvh", lambda t: _bvh_frames(t, 2))
+    _refused(bad, "1 usable frame .*frame 0 dropped.*at least 2")
+    ok = _doctored(tmp_path, MB_BVH, "two.bvh", lambda t: _bvh_frames(t, 3))
+    m = poses.load_file(ok, target_fps=60.0)
+    assert m.num_frames == 2 and np.all(np.isfinite(m.pose))
+
+
+def test_bvh_frames_count_must_match_the_frame_lines(tmp_path):
+    bad = _doctored(tmp_path, MB_BVH, "more.bvh", lambda t: t.replace("Frames: 101", "Frames: 50"))
+    _refused(bad, "header says 50 frames, found 101")
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda t: t.replace("length 0.45", "length abc"), ":units length: 'abc' is not a number"),
+        (lambda t: t.replace("length 0.45", "length 0"), ":units length 0 is not in"),
+        (lambda t: t.replace("length 0.45", "length -0.45"), ":units length -0.45 is not in"),
+        (lambda t: t.replace("   axis XYZ", "   axis XXY", 1), ":root axis 'XXY' is not an order"),
+        (lambda t: t.replace("   axis XYZ", "   axis XYQ", 1), ":root axis 'XYQ' is not an order"),
+        (lambda t: t.replace("   axis XYZ", "   axis", 1), "':root axis': expected one axis order"),
+        (lambda t: t.replace("order TX TY TZ RX RY RZ", "order TX TX TZ RX RY RZ"),
+         "expected TX TY TZ RX RY RZ, each once"),
+        (lambda t: t.replace("axis 0 0 20  XYZ", "axis 0 0 20", 1), "'axis' needs 4 value"),
+        (lambda t: t.replace("axis 0 0 20  XYZ", "axis 0 0 20 XYY", 1),
+         "bone 'lfemur' axis 'XYY' is not an order"),
+    ],
+)  # fmt: skip
+def test_asf_units_and_axes(tmp_path, edit, match):
+    bad = _doctored(tmp_path, CMU_ASF, "bad.asf", edit)
+    _refused(CMU_AMC, match, asf=bad)
+
+
+def test_asf_cyclic_hierarchy(tmp_path):
+    # lfemur and ltibia each other's parent, cut off from the root: used to recurse forever
+    cut = _doctored(tmp_path, CMU_ASF, "cycle.asf", lambda t: t.replace(
+        "lhipjoint lfemur", "ltibia lfemur", 1))  # fmt: skip
+    _refused(CMU_AMC, "cyclic hierarchy: bone 'l(femur|tibia)' is its own ancestor", asf=cut)
+    root = _doctored(tmp_path, CMU_ASF, "root.asf", lambda t: t.replace(
+        "lhipjoint lfemur", "lhipjoint lfemur root", 1))  # fmt: skip
+    _refused(CMU_AMC, "cyclic :hierarchy: the root is a child of 'lhipjoint'", asf=root)
+
+
+def test_asf_zero_length_limb(tmp_path):
+    bad = _doctored(tmp_path, CMU_ASF, "zero.asf",
+                    lambda t: t.replace("length 7.28717", "length 0", 1))  # fmt: skip
+    _refused(CMU_AMC, "zero.asf: l_leg bone 'ltibia.start' -> 'ltibia.end' is 0 mm long", asf=bad)
+
+
+def test_deepmimic_frame_holding_a_string(tmp_path):
+    def edit(text):
+        doc = json.loads(text)
+        doc["Frames"][3][7] = "abc"
+        return json.dumps(doc)
+
+    bad = _doctored(tmp_path, DM_CLIP, "walk.txt", edit)
+    (tmp_path / "humanoid.urdf").write_bytes(
+        (ROOT / "deepmimic_pybullet/humanoid.urdf").read_bytes()
+    )
+    _refused(bad, "frame 3 value 7 is 'abc', not a number")
+
+
+def test_exp_map_continuity_one_frame_and_a_jump_at_every_frame():
+    np.testing.assert_array_equal(K.exp_map_continuity(np.full((1, 3), 0.5)), np.full((1, 3), 0.5))
+    r = np.tile([[0.0, 0.0, 0.1], [0.0, 0.0, 3.0]], (20000, 1))  # used to take a loop per jump
+    np.testing.assert_allclose(K.exp_map_continuity(r), r)

@@ -46,7 +46,9 @@ def test_a_fourth_tracker_is_tracked_and_evaluated(small_setup, monkeypatch, cap
     with np.load(out, allow_pickle=False) as z:
         assert str(z["method"]) == "constant" and np.ptp(z["pose"], axis=0).max() == 0.0
     # from the silhouettes: the mean training pose at the triangulated body centre
-    assert main(["track", str(model), str(seq), "--method", "constant", "--out", str(out)]) == 0
+    again = ["track", str(model), str(seq), "--method", "constant", "--out", str(out)]
+    assert main(again) == 2  # RESULT exists: replaced only with --force
+    assert main([*again, "--force"]) == 0
     with np.load(out, allow_pickle=False) as z:
         pelvis = z["pelvis"]
     truth = np.load(seq / "groundtruth.npz")["pelvis"][0]

@@ -221,3 +221,208 @@ def test_sequence_round_trip_and_bad_folders(tmp_path):
     (tmp_path / "s" / "groundtruth.npz").write_bytes(b"garbage")
     with pytest.raises(sq.InputError, match="cannot read"):
         sq.read_groundtruth(tmp_path / "s")
+
+
+# ----------------------------------------------------------------------------- hostile folders
+# Each class below was accepted (or crashed with a traceback) before the readers checked it.
+
+
+def _png(width=16, height=12, dtype=np.uint8):
+    import cv2
+
+    m = np.zeros((height, width), dtype)
+    m[3:9, 5:10] = np.iinfo(dtype).max
+    return cv2.imencode(".png", m)[1].tobytes()
+
+
+def _set_meta(seq, **changes):
+    meta = json.loads((seq / "meta.json").read_text())
+    for k, v in changes.items():
+        if v is ...:
+            meta.pop(k)
+        else:
+            meta[k] = v
+    (seq / "meta.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"width": 16.5}, "'width' must be an integer"),
+        ({"width": "16"}, "'width' must be an integer"),
+        ({"height": 12.0}, "'height' must be an integer"),
+        ({"width": 10**9}, "'width' must be in"),
+        ({"frames": 2.0}, "'frames' must be an integer"),
+        ({"frames": 0}, "'frames' must be in"),
+        ({"fps": float("inf")}, "'fps' must be a finite number"),
+        ({"fps": "60"}, "'fps' must be a number"),
+        ({"fps": True}, "'fps' must be a number"),
+        ({"format": "something-else"}, "'format' must be"),
+        ({"format_version": 2}, "format_version 2"),
+    ],
+)
+def test_meta_json_with_wrong_types_or_ranges_is_refused(tmp_path, changes, match):
+    _tiny_sequence(tmp_path / "s")
+    _set_meta(tmp_path / "s", **changes)
+    with pytest.raises(sq.InputError, match=match):
+        sq.open_sequence(tmp_path / "s")
+
+
+def test_meta_json_that_is_not_an_object_is_refused(tmp_path):
+    _tiny_sequence(tmp_path / "s")
+    for text, match in [("[1, 2]", "expected a JSON object"), ("[" * 100000, "not valid JSON")]:
+        (tmp_path / "s" / "meta.json").write_text(text)
+        with pytest.raises(sq.InputError, match=match):
+            sq.open_sequence(tmp_path / "s")
+    (tmp_path / "s" / "meta.json").unlink()
+    (tmp_path / "s" / "meta.json").mkdir()
+    with pytest.raises(sq.InputError, match="not a file"):
+        sq.open_sequence(tmp_path / "s")
+
+
+def test_silhouette_folders_are_checked_up_front(tmp_path):
+    import shutil
+
+    _tiny_sequence(tmp_path / "ok")
+
+    def fresh():
+        shutil.rmtree(tmp_path / "s", ignore_errors=True)
+        shutil.copytree(tmp_path / "ok", tmp_path / "s")
+        return tmp_path / "s"
+
+    shutil.rmtree(fresh() / "silhouettes" / "C3")
+    with pytest.raises(sq.InputError, match="C3: camera folder missing"):
+        sq.open_sequence(tmp_path / "s")
+    shutil.rmtree(fresh() / "silhouettes")
+    with pytest.raises(sq.InputError, match="silhouettes folder"):
+        sq.open_sequence(tmp_path / "s")
+    for png in (fresh() / "silhouettes").glob("*/*.png"):
+        png.unlink()
+    with pytest.raises(sq.InputError, match="no silhouette PNG"):
+        sq.open_sequence(tmp_path / "s")
+    (fresh() / "silhouettes" / "C1" / "000002.png").write_bytes(_png())  # frames = 2
+    with pytest.raises(sq.InputError, match="000002.png: frame 2, but meta.json says"):
+        sq.open_sequence(tmp_path / "s")
+    # PNGs of the wrong size or depth, truncated or with one bit changed: before any decoding
+    good = sq.silhouette_path(fresh(), "C1", 1).read_bytes()
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0x10
+    for data, match in [
+        (_png(20, 12), "image is 20x12, expected 16x12"),
+        (_png(dtype=np.uint16), "16-bit image"),
+        (good[: len(good) - 5], "not a readable image \\(truncated\\)"),
+        (bytes(flipped), "not a readable image \\(damaged"),
+        (b"", "not a readable image \\(not a PNG file\\)"),
+    ]:
+        sq.silhouette_path(fresh(), "C1", 1).write_bytes(data)
+        with pytest.raises(sq.InputError, match=match):
+            sq.open_sequence(tmp_path / "s")
+    path = sq.silhouette_path(fresh(), "C3", 0)
+    path.unlink()
+    path.mkdir()
+    with pytest.raises(sq.InputError, match="not a file"):
+        sq.open_sequence(tmp_path / "s")
+
+
+def test_read_mask_refuses_16_bit_and_damaged_image_data(tmp_path):
+    import struct
+    import zlib
+
+    (tmp_path / "deep.png").write_bytes(_png(dtype=np.uint16))
+    with pytest.raises(sq.InputError, match="16-bit"):
+        ob.read_mask(tmp_path / "deep.png", 16, 12)
+    # valid chunk CRCs around a zlib stream of too few rows: refused by its length, not libpng
+    data = _png()
+    pos = data.index(b"IDAT") - 4
+    (length,) = struct.unpack(">I", data[pos : pos + 4])
+    body = zlib.compress(b"\x00" * 17 * 5)  # 5 rows of 16 pixels + filter bytes: too short
+    chunk = struct.pack(">I", len(body)) + b"IDAT" + body
+    chunk += struct.pack(">I", zlib.crc32(b"IDAT" + body))
+    (tmp_path / "short.png").write_bytes(data[:pos] + chunk + data[pos + 12 + length :])
+    with pytest.raises(sq.InputError, match="image data of the wrong length"):
+        ob.read_mask(tmp_path / "short.png", 16, 12)
+    with pytest.raises(sq.InputError, match="image data of the wrong length"):
+        sq.check_png((tmp_path / "short.png").read_bytes(), "short.png")  # what open_sequence runs
+
+
+def _doctor_groundtruth(seq, **changes):
+    with np.load(seq / "groundtruth.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    for k, v in changes.items():
+        if v is ...:
+            arrays.pop(k)
+        else:
+            arrays[k] = v
+    np.savez(seq / "groundtruth.npz", **arrays)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"markers": np.full((2, 15, 3), "a")}, "'markers' must be a real number array"),
+        ({"markers": np.zeros((2, 15, 3), bool)}, "'markers' must be a real number array"),
+        ({"markers": np.zeros((2, 15, 3), complex)}, "'markers' must be a real number array"),
+        ({"markers": np.full((2, 15, 3), np.inf)}, "'markers' holds 90 infinite"),
+        ({"markers": np.full((2, 15, 3), np.nan)}, "every marker is NaN"),
+        ({"markers": np.full((2, 15, 3), 1e300)}, "'markers' holds values beyond"),
+        ({"pose": np.full((2, 36), np.nan)}, "'pose' holds 72 NaN"),
+        ({"pose": np.zeros((2, 35))}, "'pose' must have shape \\(2, 36\\)"),
+        ({"heading": np.zeros((2, 1))}, "'heading' must have shape \\(2,\\)"),
+        ({"pelvis": np.full((2, 3), -np.inf)}, "'pelvis' holds 6 NaN or infinite"),
+        ({"marker_names": np.arange(15)}, "'marker_names' must be a string array"),
+        ({"marker_names": np.array(["m"] * 14)}, "'marker_names' must have shape \\(15,\\)"),
+        ({"joints": np.zeros((2, 4))}, "'joints' must have shape"),
+        ({"skeleton_hinge_axes": np.zeros((15, 3))}, "a skeleton needs all of"),
+    ],
+)
+def test_groundtruth_defects_are_refused(tmp_path, changes, match):
+    _tiny_sequence(tmp_path / "s")
+    _doctor_groundtruth(tmp_path / "s", **changes)
+    with pytest.raises(sq.InputError, match=match):
+        sq.read_groundtruth(sq.open_sequence(tmp_path / "s"))
+
+
+def test_groundtruth_frames_must_match_the_sequence(tmp_path):
+    _tiny_sequence(tmp_path / "s")
+    t3 = {"markers": np.zeros((3, 15, 3)), "pose": np.zeros((3, 36)), "heading": np.zeros(3),
+          "pelvis": np.zeros((3, 3))}  # fmt: skip
+    _doctor_groundtruth(tmp_path / "s", **t3)
+    assert sq.read_groundtruth(tmp_path / "s")["markers"].shape == (3, 15, 3)  # a bare folder
+    with pytest.raises(sq.InputError, match="3 frames of markers, but the sequence has 2"):
+        sq.read_groundtruth(sq.open_sequence(tmp_path / "s"))
+
+
+def test_unreadable_groundtruth_files_are_refused(tmp_path):
+    _tiny_sequence(tmp_path / "s")
+    gt = tmp_path / "s" / "groundtruth.npz"
+    raw = gt.read_bytes()
+    gt.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(sq.InputError, match="cannot read this ground truth file"):
+        sq.read_groundtruth(tmp_path / "s")
+    np.savez(gt, markers=np.array([{"a": 1}] * 2, dtype=object))
+    with pytest.raises(sq.InputError, match="holds Python objects"):
+        sq.read_groundtruth(tmp_path / "s")
+    gt.unlink()
+    gt.mkdir()
+    with pytest.raises(sq.InputError, match="not a file"):
+        sq.read_groundtruth(tmp_path / "s")
+
+
+def test_write_sequence_writes_nothing_non_finite(tmp_path):
+    names, cams = cm.default_rig()
+    m = np.zeros((12, 16), np.uint8)
+    gt = {"markers": np.zeros((1, 15, 3)), "marker_names": np.array(["m"] * 15),
+          "pose": np.full((1, 36), np.nan), "heading": np.zeros(1), "pelvis": np.zeros((1, 3))}  # fmt: skip
+    kwargs = dict(camera_names=names, cameras=cams, width=16, height=12, silhouettes=[[m, m, m]])
+    with pytest.raises(sq.InputError, match="'pose' holds 36 NaN"):
+        sq.write_sequence(tmp_path / "a", fps=60.0, groundtruth=gt, **kwargs)
+    with pytest.raises(sq.InputError, match="'fps' must be a finite number"):
+        sq.write_sequence(tmp_path / "b", fps=float("nan"), groundtruth=None, **kwargs)
+    with pytest.raises(sq.InputError, match="cannot be written"):
+        sq.write_sequence(tmp_path / "c", fps=60.0, groundtruth=None,
+                          extra_meta={"offset": float("inf")}, **kwargs)  # fmt: skip
+    bad = cams._replace(T=cams.T * np.nan)
+    with pytest.raises(sq.InputError, match="NaN or inf"):
+        sq.write_sequence(tmp_path / "d", fps=60.0, groundtruth=None,
+                          **{**kwargs, "cameras": bad})  # fmt: skip
+    assert not any(tmp_path.iterdir())

@@ -46,9 +46,14 @@ from gcmfa.tracking.filters.dynamics import (
     fit_damped_velocity,
     fit_root_dynamics,
     pose_step_std,
-    root_dynamics_from_dict,
     root_dynamics_to_dict,
 )
+from gcmfa.tracking.filters.prior_checks import (
+    check_prior_fields,
+    check_training_clips,
+    root_from_header,
+)
+from gcmfa.tracking.observe.arrays import check_array, read_npz
 
 LogLikFn = Callable[[Array, Array, Array, Any], Array]
 TRACKING_PRIOR_VERSION = 1
@@ -152,34 +157,37 @@ def tracking_prior_from_clips(
     pelvis: list[np.ndarray] | None = None,
     heading: list[np.ndarray] | None = None,
     max_poses: int = 500,
+    sources: list[str] | None = None,
 ) -> TrackingPrior:
     """Learn a :class:`TrackingPrior` from training clips.
 
     Args:
-      poses: clips, each (T_i, D).
+      poses: clips, each (T_i, D) (empty clips are skipped).
       pelvis: the clips' pelvis trajectories (T_i, 3) mm, or ``None`` (default root dynamics).
       heading: the clips' headings (T_i,) rad, or ``None``.
       max_poses: size of the stored pose subsample (every ``stride``-th frame of every clip).
+      sources: the clips' names for messages (e.g. their files; default ``training clip i``).
 
     Returns:
       :class:`TrackingPrior`.
+
+    Raises:
+      InputError: no poses; a clip that is not a finite real (T_i, D) array, of another D than
+        the others; pelvis or heading clips that are not (T_i, 3) / (T_i,) finite arrays of the
+        pose clip's length; no clip of 2 frames (the pose change), or with a root no clip of 3
+        frames (the root dynamics).
     """
-    poses = [np.asarray(p, np.float64) for p in poses if len(p) > 0]
-    if not poses:
-        raise InputError("training data: no poses")
+    if not isinstance(max_poses, int) or max_poses < 1:
+        raise InputError(f"training data: max_poses must be a positive integer, got {max_poses}")
+    poses, pelvis, heading = check_training_clips(poses, pelvis, heading, sources)
+    root = default_root_dynamics() if pelvis is None else fit_root_dynamics(pelvis, heading)
     all_poses = np.concatenate(poses)
-    if not np.all(np.isfinite(all_poses)):
-        raise InputError("training data: poses contain NaN or inf")
     lo, hi = all_poses.min(axis=0), all_poses.max(axis=0)
     margin = 0.1 * (hi - lo) + 1e-3
-    if pelvis is not None and heading is not None:
-        root = fit_root_dynamics(pelvis, heading)
-    else:
-        root = default_root_dynamics()
     stride = max(1, int(np.ceil(all_poses.shape[0] / max_poses)))
     sub = [p[::stride] for p in poses]
     ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(sub)])
-    return TrackingPrior(
+    prior = TrackingPrior(
         root=root,
         pose_step_std=pose_step_std(poses),
         pose_low=lo - margin,
@@ -188,10 +196,30 @@ def tracking_prior_from_clips(
         clip_ids=ids[:max_poses].astype(np.int64),
         stride=stride,
     )
+    return check_tracking_prior(prior, "training data")
+
+
+def check_tracking_prior(prior: TrackingPrior, where: str) -> TrackingPrior:
+    """Check every field of a :class:`TrackingPrior` (read from a file, learned or about to be
+    written): :func:`gcmfa.tracking.filters.prior_checks.check_prior_fields`.
+
+    Returns:
+      The prior with NumPy float64 / int64 arrays.
+
+    Raises:
+      InputError: ``where: ...`` naming the field.
+    """
+    return TrackingPrior(*check_prior_fields(*prior, where=where))
 
 
 def save_tracking_prior(path, prior: TrackingPrior, meta: dict | None = None) -> None:
-    """Write a :class:`TrackingPrior` as ``.npz`` + JSON header (atomic, no pickle)."""
+    """Write a :class:`TrackingPrior` as ``.npz`` + JSON header (atomic, no pickle).
+
+    Raises:
+      InputError: a prior :func:`load_tracking_prior` would refuse (nothing non-finite is
+        written).
+    """
+    prior = check_tracking_prior(prior, str(path))
     header = {
         "format": "gcmfa-tracking-prior",
         "format_version": TRACKING_PRIOR_VERSION,
@@ -212,35 +240,39 @@ def save_tracking_prior(path, prior: TrackingPrior, meta: dict | None = None) ->
 
 
 def load_tracking_prior(path) -> TrackingPrior:
-    """Read what :func:`save_tracking_prior` wrote.
+    """Read what :func:`save_tracking_prior` wrote, checked (:func:`check_tracking_prior`).
 
     Raises:
-      InputError: unreadable, another format or version, or missing arrays.
+      InputError: no such file, unreadable or truncated, another format or version, a missing
+        array or header field, or a value :func:`check_tracking_prior` refuses.
     """
+    arrays = read_npz(path, "tracking prior file")
+    if "header" not in arrays:
+        raise InputError(f"{path}: not a tracking prior file (no header)")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        header = json.loads(str(arrays["header"]))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such tracking prior file") from None
-    except (OSError, ValueError, KeyError, EOFError) as err:
-        raise InputError(f"{path}: not a tracking prior file ({err})") from err
-    if header.get("format") != "gcmfa-tracking-prior":
+        header = json.loads(str(check_array(arrays["header"], "header", str(path), kind="str")))
+    except (ValueError, RecursionError):  # InputError, JSONDecodeError
+        header = None
+    if not isinstance(header, dict) or header.get("format") != "gcmfa-tracking-prior":
         raise InputError(f"{path}: not a tracking prior file")
-    if header.get("format_version") != TRACKING_PRIOR_VERSION:
-        raise InputError(f"{path}: tracking prior format_version {header.get('format_version')}")
-    try:
-        return TrackingPrior(
-            root=root_dynamics_from_dict(header["root"]),
-            pose_step_std=arrays["pose_step_std"],
-            pose_low=arrays["pose_low"],
-            pose_high=arrays["pose_high"],
-            poses=arrays["poses"],
-            clip_ids=arrays["clip_ids"],
-            stride=int(header["stride"]),
-        )
-    except KeyError as err:
-        raise InputError(f"{path}: missing {err}") from err
+    version = header.get("format_version")
+    if isinstance(version, bool) or version != TRACKING_PRIOR_VERSION:
+        raise InputError(f"{path}: tracking prior format_version {version!r}"[:300])
+    missing = [k for k in ("pose_step_std", "pose_low", "pose_high", "poses", "clip_ids")
+               if k not in arrays] + [k for k in ("root", "stride") if k not in header]  # fmt: skip
+    if missing:
+        raise InputError(f"{path}: tracking prior file without {missing}")
+    root = root_from_header(header["root"], str(path))
+    prior = TrackingPrior(
+        root=root,
+        pose_step_std=arrays["pose_step_std"],
+        pose_low=arrays["pose_low"],
+        pose_high=arrays["pose_high"],
+        poses=arrays["poses"],
+        clip_ids=arrays["clip_ids"],
+        stride=header["stride"],
+    )
+    return check_tracking_prior(prior, str(path))
 
 
 def latent_damping(trajectories: list[np.ndarray]) -> DampedVelocity:

@@ -22,7 +22,8 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap.bvh import axis_rotations
-from gcmfa.tracking.mocap.text import read_text
+from gcmfa.tracking.mocap.text import check_count, check_values, number, read_text
+from gcmfa.tracking.mocap.tree import parents_first
 
 INCH_MM = 25.4
 
@@ -102,102 +103,194 @@ def euler_xyz(angles_deg: np.ndarray, order: str = "XYZ") -> np.ndarray:
     return out
 
 
-def read_asf(path: str | os.PathLike) -> ASFSkeleton:
-    """Read an Acclaim ASF skeleton file.
+MAX_BONES = 1024
+"""The most bones an ASF file may declare (the shipped skeletons have 31)."""
+_ROOT_ORDER = ("TX", "TY", "TZ", "RX", "RY", "RZ")
+_DOFS = ("rx", "ry", "rz")
 
-    Raises:
-      InputError: unreadable or malformed file.
-    """
-    path = Path(path)
-    where = str(path)
-    text = read_text(path)
+
+def _axis_order(token: str, what: str, where: str) -> str:
+    """An Acclaim axis order: X, Y and Z, each once (``XYZ``, ``ZXY``, ...)."""
+    order = token.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise InputError(
+            f"{where}: {what} {token[:40]!r} is not an order of X, Y and Z (each once)"
+        )
+    return order
+
+
+def _sections(text: str, where: str) -> dict[str, list[str]]:
+    """The ``:keyword`` sections of an ASF file: keyword -> its lines (comments dropped)."""
     lines = [ln.strip() for ln in text.replace("\r", "\n").split("\n")]
-    lines = [ln for ln in lines if ln and not ln.startswith("#")]
     sections: dict[str, list[str]] = {}
     cur = None
     for ln in lines:
+        if not ln or ln.startswith("#"):
+            continue
         if ln.startswith(":"):
             key, _, rest = ln[1:].partition(" ")
             cur = key.lower()
+            if cur in sections:
+                raise InputError(f"{where}: section :{cur[:40]} appears twice")
             sections[cur] = [rest] if rest.strip() else []
         elif cur is not None:
             sections[cur].append(ln)
     for need in ("units", "root", "bonedata", "hierarchy"):
         if need not in sections:
             raise InputError(f"{where}: no :{need} section (not an ASF file, or truncated)")
+    return sections
+
+
+def _units(lines: list[str], where: str) -> float:
+    """The ``:units length`` L (one ASF unit is 1/L inch); only degrees for angles."""
     length_unit = 1.0
-    degrees = True
-    for ln in sections["units"]:
+    for ln in lines:
         parts = ln.split()
-        if len(parts) >= 2 and parts[0] == "length":
-            length_unit = float(parts[1])
-        if len(parts) >= 2 and parts[0] == "angle":
-            degrees = parts[1].lower().startswith("deg")
-    root_order = ("TX", "TY", "TZ", "RX", "RY", "RZ")
-    root_axis = "XYZ"
-    for ln in sections["root"]:
+        if parts[0] == "length":
+            if len(parts) != 2:
+                raise InputError(f"{where}: ':units {ln[:40]}': expected one number")
+            length_unit = number(parts[1], ":units length", where)
+            if not 1e-3 <= length_unit <= 1e3:
+                raise InputError(f"{where}: :units length {length_unit:g} is not in [0.001, 1000]")
+        elif parts[0] == "angle" and (len(parts) != 2 or not parts[1].lower().startswith("deg")):
+            raise InputError(f"{where}: ':units {ln[:40]}' is not supported (angle deg only)")
+    return length_unit
+
+
+def _root(lines: list[str], where: str) -> tuple[tuple[str, ...], str]:
+    """The root's AMC column ``order`` and rotation ``axis`` order."""
+    root_order, root_axis = _ROOT_ORDER, "XYZ"
+    for ln in lines:
         parts = ln.split()
-        if parts and parts[0] == "order":
+        if parts[0] == "order":
             root_order = tuple(p.upper() for p in parts[1:])
-        elif parts and parts[0] == "axis":
-            root_axis = parts[1].upper()
-    names = ["root"]
-    directions = [np.zeros(3)]
-    lengths = [0.0]
-    axes = [np.eye(3)]
-    dofs: list[tuple[str, ...]] = [root_order]
+            if sorted(root_order) != sorted(_ROOT_ORDER):
+                raise InputError(
+                    f"{where}: ':root {ln[:60]}': expected TX TY TZ RX RY RZ, each once"
+                )
+        elif parts[0] == "axis":
+            if len(parts) != 2:
+                raise InputError(f"{where}: ':root {ln[:40]}': expected one axis order (XYZ)")
+            root_axis = _axis_order(parts[1], ":root axis", where)
+    return root_order, root_axis
+
+
+def _bone_field(bone: dict, parts: list[str], where: str) -> None:
+    """One line of a bone's ``begin`` .. ``end`` block into ``bone`` (unknown keys ignored)."""
+    key, label = parts[0], f"bone {bone.get('name', '?')!r}"
+    sizes = {"name": 2, "direction": 4, "length": 2, "axis": 5}
+    if key not in sizes and key != "dof":
+        return  # id, bodymass, cofmass, limits and their continuation lines
+    if key in bone:
+        raise InputError(f"{where}: {label}: repeated {key!r}")
+    if key in sizes and len(parts) != sizes[key]:
+        raise InputError(f"{where}: {label}: {key!r} needs {sizes[key] - 1} value(s)")
+    if key == "name":
+        if len(parts[1]) > 64:
+            raise InputError(f"{where}: bone name {parts[1][:40]!r}... is too long")
+        bone["name"] = parts[1]
+    elif key == "direction":
+        d = [number(v, f"{label} direction", where) for v in parts[1:4]]
+        if abs(float(np.linalg.norm(d)) - 1.0) > 0.01:
+            raise InputError(
+                f"{where}: {label}: direction {' '.join(parts[1:4])} is not a unit vector"
+            )
+        bone["direction"] = d
+    elif key == "length":
+        bone["length"] = number(parts[1], f"{label} length", where)
+        if bone["length"] < 0:
+            raise InputError(f"{where}: {label}: negative length {bone['length']:g}")
+    elif key == "axis":
+        angles = [number(v, f"{label} axis", where) for v in parts[1:4]]
+        bone["axis"] = (angles, _axis_order(parts[4], f"{label} axis", where))
+    else:
+        dof = tuple(p.lower() for p in parts[1:])
+        if not dof or len(set(dof)) != len(dof) or not set(dof) <= set(_DOFS):
+            raise InputError(
+                f"{where}: {label}: dof {' '.join(parts[1:])[:40]!r} (expected some of rx ry rz, each once)"
+            )
+        bone["dof"] = dof
+
+
+def _bones(lines: list[str], where: str) -> list[dict]:
+    """The bones of ``:bonedata``: dicts with name, direction, length, axis, dof."""
+    bones: list[dict] = []
     bone: dict | None = None
-    try:
-        for ln in sections["bonedata"]:
-            parts = ln.split()
-            if parts[0] == "begin":
-                bone = {"dof": ()}
-            elif parts[0] == "end":
-                if bone is None or "name" not in bone:
-                    raise InputError(f"{where}: bone without a name in :bonedata")
-                names.append(bone["name"])
-                directions.append(np.asarray(bone.get("direction", [0, 0, 0]), dtype=float))
-                lengths.append(float(bone.get("length", 0.0)))
-                ax = bone.get("axis", ([0.0, 0.0, 0.0], "XYZ"))
-                axes.append(euler_xyz(np.asarray(ax[0]), ax[1]))
-                dofs.append(tuple(bone["dof"]))
-                bone = None
-            elif bone is not None:
-                if parts[0] == "name":
-                    bone["name"] = parts[1]
-                elif parts[0] == "direction":
-                    bone["direction"] = [float(v) for v in parts[1:4]]
-                elif parts[0] == "length":
-                    bone["length"] = float(parts[1])
-                elif parts[0] == "axis":
-                    bone["axis"] = ([float(v) for v in parts[1:4]], parts[4].upper())
-                elif parts[0] == "dof":
-                    bone["dof"] = tuple(p.lower() for p in parts[1:])
-    except (ValueError, IndexError) as err:
-        raise InputError(f"{where}: malformed :bonedata ({err})") from err
-    parents = [-1] * len(names)
-    for ln in sections["hierarchy"]:
+    for ln in lines:
+        parts = ln.split()
+        if parts[0] == "begin":
+            if bone is not None:
+                raise InputError(f"{where}: bone {bone.get('name', '?')!r} has no 'end'")
+            bone = {}
+        elif parts[0] == "end":
+            if bone is None:
+                raise InputError(f"{where}: 'end' without 'begin' in :bonedata")
+            for need in ("name", "direction", "length"):
+                if need not in bone:
+                    raise InputError(f"{where}: bone {bone.get('name', '?')!r} has no {need}")
+            if bone["name"] == "root" or any(b["name"] == bone["name"] for b in bones):
+                raise InputError(f"{where}: bone name {bone['name']!r} appears twice")
+            bones.append(bone)
+            check_count(len(bones) + 1, MAX_BONES, "bones", where)
+            bone = None
+        elif bone is None:
+            raise InputError(f"{where}: {ln[:40]!r} outside a begin/end block in :bonedata")
+        else:
+            _bone_field(bone, parts, where)
+    if bone is not None:
+        raise InputError(f"{where}: bone {bone.get('name', '?')!r} has no 'end' (truncated)")
+    return bones
+
+
+def _hierarchy(lines: list[str], names: list[str], where: str) -> list[int]:
+    """Each bone's parent index (-1 for the root): every bone but the root has exactly one."""
+    index = {n: k for k, n in enumerate(names)}
+    parents: list[int | None] = [-1] + [None] * (len(names) - 1)
+    for ln in lines:
         parts = ln.split()
         if parts[0] in ("begin", "end"):
             continue
         for child in parts[1:]:
-            if parts[0] not in names or child not in names:
-                raise InputError(f"{where}: :hierarchy names an unknown bone ({ln!r})")
-            parents[names.index(child)] = names.index(parts[0])
-    # order bones so that parents come first (the FK loop relies on it)
-    order = []
-    seen = set()
+            if parts[0] not in index or child not in index:
+                raise InputError(f"{where}: :hierarchy names an unknown bone ({ln[:60]!r})")
+            c = index[child]
+            if c == 0:
+                raise InputError(f"{where}: cyclic :hierarchy: the root is a child of {parts[0]!r}")
+            if parents[c] is not None:
+                raise InputError(f"{where}: bone {child!r} has two parents in :hierarchy")
+            parents[c] = index[parts[0]]
+    for b, p in enumerate(parents):
+        if p is None:
+            raise InputError(f"{where}: bone {names[b]!r} is not in :hierarchy (no parent)")
+    return parents  # type: ignore[return-value]
 
-    def visit(b):
-        if b in seen:
-            return
-        if parents[b] >= 0:
-            visit(parents[b])
-        seen.add(b)
-        order.append(b)
 
-    for b in range(len(names)):
-        visit(b)
+def read_asf(path: str | os.PathLike) -> ASFSkeleton:
+    """Read an Acclaim ASF skeleton file.
+
+    Raises:
+      InputError: unreadable or malformed file: a missing or repeated section, a ``:units
+        length`` that is not a number in [0.001, 1000], angles not in degrees, a root ``order``
+        that is not TX TY TZ RX RY RZ in some order, an ``axis`` that is not X, Y, Z in some order,
+        a bone without a name, unit direction or non-negative length, dofs other than rx ry rz,
+        a repeated bone, a bone without a parent or with two, a cyclic or too deep hierarchy.
+    """
+    path = Path(path)
+    where = str(path)
+    sections = _sections(read_text(path), where)
+    length_unit = _units(sections["units"], where)
+    root_order, root_axis = _root(sections["root"], where)
+    bones = _bones(sections["bonedata"], where)
+    names = ["root"] + [b["name"] for b in bones]
+    directions = [np.zeros(3)] + [np.asarray(b["direction"], dtype=float) for b in bones]
+    lengths = [0.0] + [float(b["length"]) for b in bones]
+    axes = [np.eye(3)]
+    for b in bones:
+        ax = b.get("axis", ([0.0, 0.0, 0.0], "XYZ"))
+        axes.append(euler_xyz(np.asarray(ax[0]), ax[1]))
+    dofs: list[tuple[str, ...]] = [root_order] + [tuple(b.get("dof", ())) for b in bones]
+    parents = _hierarchy(sections["hierarchy"], names, where)
+    order = parents_first(parents, names, where, "bone")
     remap = {old: new for new, old in enumerate(order)}
     return ASFSkeleton(
         bone_names=tuple(names[b] for b in order),
@@ -209,7 +302,7 @@ def read_asf(path: str | os.PathLike) -> ASFSkeleton:
         root_order=root_order,
         root_axis=root_axis,
         unit_mm=INCH_MM / length_unit,
-        angle_in_degrees=degrees,
+        angle_in_degrees=True,
         path=where,
     )
 
@@ -239,6 +332,8 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
     # header: comments and ':' keywords until the first frame number
     start = 0
     while start < len(lines) and (not lines[start].strip() or lines[start].startswith(("#", ":"))):
+        if lines[start].strip().upper() == ":RADIANS":
+            raise InputError(f"{where}: angles in radians are not supported (:DEGREES only)")
         start += 1
     body = [ln for ln in lines[start:] if ln.strip()]
     if not body:
@@ -254,15 +349,20 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
             end = frame_idx[k + 1] if k + 1 < num_frames else len(body)
             if end - frame_idx[k] != per:
                 raise InputError(
-                    f"{where}: frame {body[frame_idx[k]].strip()} has {end - frame_idx[k] - 1} "
+                    f"{where}: frame {body[frame_idx[k]].strip()[:20]} has {end - frame_idx[k] - 1} "
                     f"bone lines, frame 1 has {per - 1} (truncated or malformed)"
                 )
     block = np.asarray(body, dtype=object).reshape(num_frames, per)[:, 1:]
     names_first = [ln.split(None, 1)[0] for ln in block[0]]
+    seen: set[str] = set()
+    for name in names_first:
+        if name in seen:
+            raise InputError(f"{where}: frame 1: bone {name[:40]!r} appears twice")
+        seen.add(name)
     values: dict[str, np.ndarray] = {}
     for k, name in enumerate(names_first):
         if name not in skeleton.bone_names:
-            raise InputError(f"{where}: unknown joint {name!r} (not in {skeleton.path})")
+            raise InputError(f"{where}: unknown joint {name[:40]!r} (not in {skeleton.path})")
         col = block[:, k]
         flat = " ".join(col).split()
         ndof = len(skeleton.dofs[skeleton.index(name)])
@@ -286,12 +386,13 @@ def read_amc(path: str | os.PathLike, skeleton: ASFSkeleton, fps: float | None =
             vals = arr[:, 1:].astype(np.float64)
         except ValueError as err:
             raise InputError(f"{where}: non-numeric value for bone {name!r}") from err
-        if not np.all(np.isfinite(vals)):
-            t = int(np.nonzero(~np.all(np.isfinite(vals), axis=1))[0][0])
-            raise InputError(f"{where}: frame {t + 1} has NaN or infinite values ({name})")
+        check_values(vals, where, name, first=1)
         values[name] = vals
     if "root" not in values:
         raise InputError(f"{where}: no root line in the frames")
+    for name, dof in zip(skeleton.bone_names, skeleton.dofs, strict=True):
+        if dof and name not in values:
+            raise InputError(f"{where}: no line for bone {name!r} ({len(dof)} dofs in the ASF)")
     return AMCMotion(skeleton=skeleton, values=values, frame_time=1.0 / fps, path=where)
 
 

@@ -43,6 +43,15 @@ from gcmfa.tracking.mocap.skeleton import (
     pose_layout,
 )
 
+MIN_FRAMES = 2
+"""The fewest frames a clip may have where it is used: after the BVH T-pose frames are dropped,
+the frame window is applied (the rigs check that, before any conversion) and the clip is
+resampled (:func:`gcmfa.tracking.mocap.poses.load_file` checks that). One pose is no motion: the
+trackers' dynamics and the rendered sequences need at least one step from a frame to the next."""
+MIN_BONE_MM = 1.0
+"""The shortest upper or lower limb bone (mm) a rig may have: a zero-length bone (or one along
+the hinge axis) leaves the hinge angle of :func:`fit_limb` undefined."""
+
 
 class Motion(NamedTuple):
     """One clip on the shared skeleton.

@@ -256,7 +256,7 @@ def _load(clip_id: str, root: str, target_fps: float | None) -> Motion:
     motion = rig_to_motion(rig)
     if target_fps is not None:
         motion = poses.resample(motion, target_fps)
-    return _freeze(motion)
+    return _freeze(poses.check_frames(motion, path))
 
 
 def clip_num_frames(clip_id: str, target_fps: float | None = TARGET_FPS) -> int:

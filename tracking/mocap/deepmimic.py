@@ -21,7 +21,7 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap.kinematics import axis_angle_to_matrix_np, quaternion_to_matrix
-from gcmfa.tracking.mocap.text import read_text
+from gcmfa.tracking.mocap.text import MAX_ABS, check_frame_time, check_values, number, read_text
 
 URDF_SCALE = 0.25
 # (name, parent, kind) in the order of the motion file; kind: q = quaternion (4), h = hinge (1)
@@ -86,23 +86,73 @@ class DeepMimicMotion(NamedTuple):
         return 1.0 / self.frame_time
 
 
+MAX_URDF_BYTES = 1 << 20
+"""The largest ``humanoid.urdf`` read (the shipped one: 10 kB)."""
+_JOINT = re.compile(r'<joint name="(\w+)"')
+# bounded repetitions: the scans stay linear on any text
+_ORIGIN = re.compile(r'<origin[^>]{0,200}xyz\s{0,20}=\s{0,20}"([^"]{1,200})"')
+_RPY = re.compile(r'rpy\s{0,20}=\s{0,20}"([^"]{1,200})"')
+_AXIS = re.compile(r'<axis\s{1,20}xyz\s{0,20}=\s{0,20}"([^"]{1,200})"')
+
+
+def _joint_blocks(text: str):
+    """(name, text) of every ``<joint name="...">`` .. ``</joint>`` block, in a linear scan."""
+    pos = 0
+    while (m := _JOINT.search(text, pos)) is not None:
+        end = text.find("</joint>", m.end())
+        if end < 0:
+            return
+        yield m.group(1), text[m.start() : end + len("</joint>")]
+        pos = end + len("</joint>")
+
+
+def _vector(text: str, what: str, where: str) -> np.ndarray:
+    parts = text.split()
+    if len(parts) != 3:
+        raise InputError(f"{where}: {what} {text[:40]!r} is not three numbers")
+    return np.array([number(v, what, where) for v in parts])
+
+
 def read_urdf(path: str | os.PathLike) -> DeepMimicSkeleton:
-    """Read joint origins and axes of the DeepMimic ``humanoid.urdf`` (scaled to metres)."""
+    """Read joint origins and axes of the DeepMimic ``humanoid.urdf`` (scaled to metres).
+
+    Raises:
+      InputError: unreadable file, larger than :data:`MAX_URDF_BYTES`, a joint of the humanoid
+        missing, an origin or axis that is not three finite numbers, a rotated joint origin (the
+        FK takes joint frames parallel to their links'), a hinge without a (nonzero) axis.
+    """
     path = Path(path)
+    where = str(path)
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        raise InputError(f"{where}: cannot read ({err.strerror or type(err).__name__})") from None
+    if size > MAX_URDF_BYTES:
+        raise InputError(f"{where}: {size} bytes, too large for the DeepMimic humanoid URDF")
     text = read_text(path)
     origins, axes = {}, {}
-    for m in re.finditer(r'<joint name="(\w+)".*?</joint>', text, re.S):
-        body = m.group(0)
-        o = re.search(r'<origin[^>]*xyz\s*=\s*"([^"]+)"', body)
+    for name, body in _joint_blocks(text):
+        o = _ORIGIN.search(body)
         if o is None:
             continue
-        origins[m.group(1)] = np.array([float(v) for v in o.group(1).split()]) * URDF_SCALE
-        a = re.search(r'<axis\s+xyz\s*=\s*"([^"]+)"', body)
+        origins[name] = _vector(o.group(1), f"origin of joint {name!r}", where) * URDF_SCALE
+        tag = body[o.start() : body.find(">", o.start())]
+        rpy = _RPY.search(tag)
+        if rpy is not None and np.any(_vector(rpy.group(1), f"rpy of joint {name!r}", where)):
+            raise InputError(f"{where}: joint {name!r} has a rotated origin (rpy), not supported")
+        a = _AXIS.search(body)
         if a is not None:
-            axes[m.group(1)] = np.array([float(v) for v in a.group(1).split()])
+            axis = _vector(a.group(1), f"axis of joint {name!r}", where)
+            norm = float(np.linalg.norm(axis))
+            if not norm > 1e-6:
+                raise InputError(f"{where}: joint {name!r} has a zero axis")
+            axes[name] = axis / norm
     missing = [name for name, _, _ in JOINTS[1:] if name not in origins]
     if missing:
         raise InputError(f"{path}: no joint {missing[0]!r} (not the DeepMimic humanoid URDF)")
+    for name, _, kind in JOINTS:
+        if kind == "h" and name not in axes:
+            raise InputError(f"{path}: hinge joint {name!r} has no axis")
     points = {}
     for name, link, off in POINTS:
         if off is None:
@@ -114,36 +164,53 @@ def read_urdf(path: str | os.PathLike) -> DeepMimicSkeleton:
     return DeepMimicSkeleton(origins=origins, axes=axes, points=points, path=str(path))
 
 
+_WIDTH = 1 + 3 + sum(4 if k == "q" else 1 for _, _, k in JOINTS)
+
+
+def _frames(doc, where: str) -> np.ndarray:
+    """The ``Frames`` of a parsed clip as a (T, 44) array of finite, bounded numbers."""
+    frames = doc.get("Frames") if isinstance(doc, dict) else None
+    if not isinstance(frames, list) or not frames:
+        raise InputError(f"{where}: no 'Frames' (a list of frames)")
+    for t, f in enumerate(frames):
+        if not isinstance(f, list) or len(f) != _WIDTH:
+            raise InputError(f"{where}: frame {t} does not have {_WIDTH} values")
+        for k, v in enumerate(f):
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise InputError(f"{where}: frame {t} value {k} is {str(v)[:40]!r}, not a number")
+            if isinstance(v, int) and abs(v) > MAX_ABS:
+                raise InputError(f"{where}: frame {t} value {k} is an integer beyond {MAX_ABS:g}")
+    arr = np.asarray(frames, dtype=np.float64)
+    check_values(arr, where)
+    return arr
+
+
 def read_deepmimic(path: str | os.PathLike) -> DeepMimicMotion:
     """Read a DeepMimic JSON motion clip.
 
     Raises:
-      InputError: unreadable or malformed file, wrong number of values, non-finite values.
+      InputError: unreadable or malformed file (not JSON, too deeply nested, no list of frames), a
+        frame of the wrong width or holding something other than a number, non-finite or huge
+        values, a first frame duration out of range, a zero quaternion.
     """
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: not a readable DeepMimic JSON clip ({err})") from err
-    frames = doc.get("Frames") if isinstance(doc, dict) else None
-    if not frames:
-        raise InputError(f"{path}: no 'Frames'")
-    width = 1 + 3 + sum(4 if k == "q" else 1 for _, _, k in JOINTS)
-    bad = [t for t, f in enumerate(frames) if not isinstance(f, list) or len(f) != width]
-    if bad:
-        raise InputError(f"{path}: frame {bad[0]} does not have {width} values")
-    arr = np.asarray(frames, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        t = int(np.nonzero(~np.all(np.isfinite(arr), axis=1))[0][0])
-        raise InputError(f"{path}: frame {t} has NaN or infinite values")
-    dt = float(arr[0, 0])
-    if not dt > 0:
-        raise InputError(f"{path}: bad frame duration {dt}")
+    except (OSError, ValueError, RecursionError) as err:
+        reason = str(err).splitlines()[0][:80] if str(err) else type(err).__name__
+        raise InputError(f"{path}: not a readable DeepMimic JSON clip ({reason})") from None
+    arr = _frames(doc, str(path))
+    dt = check_frame_time(float(arr[0, 0]), f"{path}: frame 0")
     rots = {}
     k = 4
     for name, _, kind in JOINTS:
         n = 4 if kind == "q" else 1
         v = arr[:, k : k + n]
+        if n == 4:
+            small = np.linalg.norm(v, axis=1) < 1e-3
+            if np.any(small):
+                t = int(np.nonzero(small)[0][0])
+                raise InputError(f"{path}: frame {t}: quaternion of {name!r} is (near) zero")
         rots[name] = v if n == 4 else v[:, 0]
         k += n
     return DeepMimicMotion(

@@ -18,6 +18,7 @@ deepmimic   ``.txt``, ``.json``  ``humanoid.urdf``      :func:`~.deepmimic.read_
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -50,6 +51,8 @@ class MocapFormat(NamedTuple):
 
 # --- BVH ------------------------------------------------------------------------------------
 def _no_skeleton(path, asf):
+    if asf is not None:
+        raise InputError(f"--asf: only for an AMC motion ({path} is a BVH file)")
     return None
 
 
@@ -58,17 +61,19 @@ def _read_bvh(path, skeleton_file, frames, drop_first, name):
 
 
 def _count_bvh(path, source):
-    with open(path, encoding="latin-1") as fh:
-        head = fh.read(1 << 16)
-        while "Frame Time" not in head:
-            chunk = fh.read(1 << 16)
-            if not chunk:
-                raise InputError(f"{path}: no 'Frame Time:' header")
-            head += chunk
-    motion = head[head.index("MOTION") :].split("\n")
-    n = int(motion[1].split(":")[1])
-    fps = 1.0 / float(motion[2].split(":")[1])
-    return n - rigs.BVH_SKIP_FRAMES[source], fps
+    """From the ``Frames:`` and ``Frame Time:`` lines (the file is read up to the line after)."""
+    try:
+        with open(path, encoding="latin-1") as fh:
+            head = fh.read(1 << 16)
+            while not re.search(r"Frame Time[^\n]*\n", head):
+                chunk = fh.read(1 << 16)
+                if not chunk:
+                    break
+                head += chunk
+    except OSError as err:
+        raise InputError(f"{path}: cannot read ({err.strerror or type(err).__name__})") from err
+    n, frame_time = bvh.frame_header(head, str(path))
+    return max(0, n - rigs.BVH_SKIP_FRAMES[source]), 1.0 / frame_time
 
 
 # --- ASF/AMC --------------------------------------------------------------------------------
@@ -93,6 +98,8 @@ def _count_amc(path, source):
 # --- DeepMimic ------------------------------------------------------------------------------
 def _urdf_near(path, asf):
     """``$GCMFA_DEEPMIMIC_URDF``, else ``humanoid.urdf`` in the clip's folder or the one above."""
+    if asf is not None:
+        raise InputError(f"--asf: only for an AMC motion ({path} is a DeepMimic clip)")
     urdf = Path(os.environ.get("GCMFA_DEEPMIMIC_URDF", path.parent / "humanoid.urdf"))
     if not urdf.exists():
         urdf = path.parent.parent / "humanoid.urdf"

@@ -203,18 +203,17 @@ def exp_map_continuity(r: np.ndarray, axis: int = 0, max_step: float = 1.0) -> n
     # to the canonical |r| <= pi representation instead of carrying the flip along
     reset = np.abs(dots) < np.cos(0.5 * max_step)
     d = np.where(reset, 1.0, d)
-    c = np.cumprod(np.concatenate([np.ones_like(d[:1]), d], axis=0), axis=0)
-    start = np.concatenate([np.ones_like(reset[:1]), reset], axis=0)  # segment starts
-    group = np.cumsum(start, axis=0) - 1
+    head = np.ones((1,) + q.shape[1:-1])  # the first frame (so that T = 1 works too)
+    c = np.cumprod(np.concatenate([head, d], axis=0), axis=0)
+    start = np.concatenate([head.astype(bool), reset], axis=0)  # segment starts
     canon = np.where(q[..., 0] < 0, -1.0, 1.0)
-    # per segment: the factor that makes its first frame canonical
+    # per segment: the factor that makes its first frame canonical, taken at every frame from
+    # the segment's first frame (the latest start at or before it): one pass, however many
+    # segments (a hostile clip may jump at every frame)
     base = np.where(start, canon / c, 0.0)
-    factor = np.ones_like(c)
-    for g in range(int(group.max()) + 1):  # few segments: one per glitch
-        sel = group == g
-        first = np.argmax(sel, axis=0)
-        f = np.take_along_axis(base, first[None], axis=0)[0]
-        factor = np.where(sel, f[None], factor)
+    frame = np.arange(q.shape[0]).reshape((-1,) + (1,) * (start.ndim - 1))
+    first = np.maximum.accumulate(np.where(start, frame, 0), axis=0)
+    factor = np.take_along_axis(base, first, axis=0)
     q = q * (c * factor)[..., None]
     w = q[..., 0]
     v = q[..., 1:]

@@ -5,6 +5,12 @@ table (:mod:`gcmfa.tracking.mocap.formats`), converts it (:mod:`gcmfa.tracking.m
 and resamples it: 120 Hz clips go to 60 Hz by keeping every second frame (:func:`resample`).
 :func:`heading_into_pose` and :func:`heading_out_of_pose` move the heading into the pose vector
 and back (the paper keeps the full root rotation in x).
+
+A clip keeps at least ``MIN_FRAMES`` = 2 frames where it is used
+(:data:`gcmfa.tracking.mocap.conversion.MIN_FRAMES`): the rigs refuse fewer at the native rate
+(after the BVH T-pose frames and the frame window), :func:`load_file` fewer after resampling (a
+120 Hz clip of 3 frames has 1 at 60 Hz). A malformed file is refused by its reader with one
+:class:`~gcmfa.errors.InputError` naming the file and the problem, before any conversion.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap import formats
-from gcmfa.tracking.mocap.conversion import Motion, rig_to_motion
+from gcmfa.tracking.mocap.conversion import MIN_FRAMES, Motion, rig_to_motion
 from gcmfa.tracking.mocap.kinematics import (
     exp_map_continuity,
     exp_map_to_matrix_np,
@@ -33,7 +39,8 @@ def resample(motion: Motion, target_fps: float = 60.0) -> Motion:
 
     Clips at or below the target rate are returned unchanged (no interpolation).
     """
-    k = max(1, int(round(motion.fps / target_fps)))
+    # capped at T + 1 (one frame either way): a tiny target rate gives no infinite step
+    k = max(1, int(round(min(motion.fps / target_fps, motion.num_frames + 1.0))))
     if k == 1:
         return motion
     return motion._replace(
@@ -43,6 +50,17 @@ def resample(motion: Motion, target_fps: float = 60.0) -> Motion:
         source_markers=motion.source_markers[::k],
         fps=motion.fps / k,
     )
+
+
+def check_frames(motion: Motion, where) -> Motion:
+    """``motion`` if it has at least :data:`~gcmfa.tracking.mocap.conversion.MIN_FRAMES` frames
+    (after resampling); InputError naming ``where`` otherwise."""
+    if motion.num_frames < MIN_FRAMES:
+        raise InputError(
+            f"{where}: {motion.num_frames} frame(s) at {motion.fps:g} Hz; a clip needs at least "
+            f"{MIN_FRAMES}"
+        )
+    return motion
 
 
 def heading_into_pose(pose: np.ndarray, heading: np.ndarray) -> np.ndarray:
@@ -80,4 +98,4 @@ def load_file(path, asf=None, target_fps: float | None = 60.0, drop_first: bool 
     skeleton_file = fmt.find_skeleton(path, asf)
     rig = formats.read_rig(path, skeleton_file, fmt=fmt.name, drop_first=drop_first)
     motion = rig_to_motion(rig)
-    return motion if target_fps is None else resample(motion, target_fps)
+    return check_frames(motion if target_fps is None else resample(motion, target_fps), path)

@@ -22,8 +22,9 @@ import numpy as np
 
 from gcmfa.errors import InputError
 from gcmfa.tracking.mocap import asfamc, bvh, deepmimic
-from gcmfa.tracking.mocap.conversion import Rig, unit
+from gcmfa.tracking.mocap.conversion import MIN_BONE_MM, MIN_FRAMES, Rig, unit
 from gcmfa.tracking.mocap.kinematics import matrix_to_exp_map
+from gcmfa.tracking.mocap.tree import check_links
 
 #: source axes -> ours: ours = P @ source (x_ours = z_src, y_ours = x_src, z_ours = y_src)
 P_YUP_TO_ZUP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -39,6 +40,28 @@ MB_REQUIRED = (
     "LeftHand", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot",
     "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
 )  # fmt: skip
+#: (child, parent) links and (joint, ancestor) relations each rig relies on: the limbs are
+#: two-link chains (hinge under the upper bone, end point under the hinge), the spine and neck
+#: chains follow each other, shoulders hang under the chest and hips under the pelvis
+DAZ_LINKS = (
+    ("abdomen", "hip"), ("chest", "abdomen"), ("neck", "chest"), ("head", "neck"),
+    ("leftEye", "head"), ("rightEye", "head"), ("lForeArm", "lShldr"), ("lHand", "lForeArm"),
+    ("rForeArm", "rShldr"), ("rHand", "rForeArm"), ("lShin", "lThigh"), ("lFoot", "lShin"),
+    ("rShin", "rThigh"), ("rFoot", "rShin"),
+)  # fmt: skip
+DAZ_UNDER = (("lShldr", "chest"), ("rShldr", "chest"), ("lThigh", "hip"), ("rThigh", "hip"))
+MB_LINKS = (
+    ("LowerBack", "Hips"), ("Spine", "LowerBack"), ("Spine1", "Spine"), ("Neck", "Spine1"),
+    ("Neck1", "Neck"), ("Head", "Neck1"), ("LeftForeArm", "LeftArm"),
+    ("LeftHand", "LeftForeArm"), ("RightForeArm", "RightArm"), ("RightHand", "RightForeArm"),
+    ("LeftLeg", "LeftUpLeg"), ("LeftFoot", "LeftLeg"), ("LeftToeBase", "LeftFoot"),
+    ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"), ("RightToeBase", "RightFoot"),
+)  # fmt: skip
+MB_UNDER = (
+    ("LeftArm", "Spine1"), ("RightArm", "Spine1"), ("LeftUpLeg", "Hips"), ("RightUpLeg", "Hips"),
+)  # fmt: skip
+#: the End Sites each BVH rig uses (Daz: the toes; MotionBuilder: the head top)
+BVH_END_SITES = {"bvh_daz": ("lFoot", "rFoot"), "bvh_mb": ("Head",)}
 #: leading frames dropped: frame 0 of both Hahne releases is a T-pose; in the Daz release
 #: frames 1-4 blend out of it (joint angles step 0.2-0.7 rad per frame at 120 Hz, against at
 #: most 0.2 afterwards, in all 43 clips), so the Daz clips start at frame 5.
@@ -57,6 +80,13 @@ ASF_REQUIRED = (
     "lhumerus", "lradius", "rclavicle", "rhumerus", "rradius", "lhipjoint", "lfemur", "ltibia",
     "lfoot", "rhipjoint", "rfemur", "rtibia", "rfoot",
 )  # fmt: skip
+ASF_LINKS = (
+    ("lowerback", "root"), ("upperback", "lowerback"), ("thorax", "upperback"),
+    ("lowerneck", "thorax"), ("upperneck", "lowerneck"), ("head", "upperneck"),
+    ("lradius", "lhumerus"), ("rradius", "rhumerus"), ("ltibia", "lfemur"), ("rtibia", "rfemur"),
+    ("lfoot", "ltibia"), ("rfoot", "rtibia"),
+)  # fmt: skip
+ASF_UNDER = (("lhumerus", "thorax"), ("rhumerus", "thorax"), ("lfemur", "root"), ("rfemur", "root"))
 DEEPMIMIC_MM = 1000.0  # metres
 
 
@@ -80,8 +110,49 @@ def _hinge_axis_from_data(L: np.ndarray) -> np.ndarray:
     return a
 
 
-def _rig(points, rots, rest_points, hinge_axes, spec, fps, source, name) -> Rig:
-    """The :class:`Rig`, with the markers' points added to ``spec``."""
+def _windowed(frames: slice) -> str:
+    return "" if frames == slice(None) else f", window {frames.start}:{frames.stop}"
+
+
+def _check_frames(n: int, where: str, how: str) -> None:
+    """At least :data:`~gcmfa.tracking.mocap.conversion.MIN_FRAMES` frames kept."""
+    if n < MIN_FRAMES:
+        raise InputError(
+            f"{where}: {n} usable frame{'s' if n != 1 else ''} ({how}); a clip needs at least "
+            f"{MIN_FRAMES}"
+        )
+
+
+def _check_geometry(points, rots, rest, hinge_axes, spec, where) -> None:
+    """Finite points and rotations, and limbs whose hinge angle is defined: both bones at least
+    :data:`~gcmfa.tracking.mocap.conversion.MIN_BONE_MM` long, not along a unit hinge axis."""
+    for kind, table in (("point", points), ("rotation", rots), ("rest point", rest)):
+        for k, v in table.items():
+            if not np.all(np.isfinite(v)):
+                raise InputError(f"{where}: non-finite {kind} {k!r} (degenerate skeleton)")
+    for key, mid in HINGES:
+        a, b, c = (rest[n] for n in spec[key][2:5])
+        axis = np.asarray(hinge_axes[mid], dtype=np.float64)
+        if not abs(float(np.linalg.norm(axis)) - 1.0) < 1e-6:
+            raise InputError(f"{where}: the {mid} hinge axis is not a unit vector")
+        o1, o2 = b - a, c - b
+        n1, n2 = float(np.linalg.norm(o1)), float(np.linalg.norm(o2))
+        for bone, length in ((spec[key][2:4], n1), (spec[key][3:5], n2)):
+            if not length >= MIN_BONE_MM:
+                raise InputError(
+                    f"{where}: {key} bone {bone[0]!r} -> {bone[1]!r} is {length:.3g} mm long "
+                    f"(at least {MIN_BONE_MM:g} mm; a zero-length limb)"
+                )
+        alpha = (o1 @ axis) * (o2 @ axis)
+        rho = np.hypot(o1 @ o2 - alpha, o1 @ np.cross(axis, o2))
+        if not rho > 1e-3 * n1 * n2:
+            raise InputError(f"{where}: {key} bones lie along the {mid} hinge axis (degenerate)")
+
+
+def _rig(points, rots, rest_points, hinge_axes, spec, fps, source, name, where) -> Rig:
+    """The :class:`Rig`, with the markers' points added to ``spec`` (its geometry checked; the
+    messages name ``where``, the file the skeleton came from)."""
+    _check_geometry(points, rots, rest_points, hinge_axes, spec, where)
     markers = {"thorax": spec["thorax"], "pelvis": spec["pelvis"], "head": spec["head"]}
     for key, parts in (("l_arm", ("l_shoulder", "l_elbow", "l_wrist")),
                        ("r_arm", ("r_shoulder", "r_elbow", "r_wrist")),
@@ -135,6 +206,13 @@ def bvh_kind(motion: bvh.BVHMotion) -> str:
     missing = [n for n in need if n not in names]
     if missing:
         raise InputError(f"{motion.path}: missing joint {missing[0]!r} of the {kind} skeleton")
+    links, under = (DAZ_LINKS, DAZ_UNDER) if kind == "bvh_daz" else (MB_LINKS, MB_UNDER)
+    check_links(motion.joint_names, motion.parents, links, under, motion.path, kind)
+    for joint in BVH_END_SITES[kind]:
+        if motion.index(joint) not in motion.end_sites:
+            raise InputError(
+                f"{motion.path}: joint {joint!r} has no End Site (the {kind} rig uses it)"
+            )
     return kind
 
 
@@ -164,9 +242,10 @@ def rig_from_bvh(
     """
     kind = bvh_kind(motion)
     skip = BVH_SKIP_FRAMES[kind] if drop_first else 0
-    if motion.num_frames <= skip:
-        raise InputError(f"{motion.path}: only {motion.num_frames} frames")
     values = motion.values[skip:][frames]
+    dropped = {0: "", 1: ", frame 0 dropped (T-pose)"}.get(skip, f", frames 0-{skip - 1} dropped")
+    how = f"{motion.num_frames} in the file{dropped}"
+    _check_frames(values.shape[0], motion.path, how + _windowed(frames))
     scale = BVH_DAZ_MM if kind == "bvh_daz" else BVH_MB_MM
     pts, rts = _bvh_points(motion, values, scale)
     rp, _ = _bvh_points(motion, np.zeros((1, values.shape[1])), scale)
@@ -183,7 +262,7 @@ def rig_from_bvh(
             up, low = spec[key][0], spec[key][1]
             axes[mid] = _hinge_axis_from_data(np.swapaxes(rts[up], -1, -2) @ rts[low])
     return _rig(pts, rts, rest, axes, spec, 1.0 / motion.frame_time, kind,
-                name or os.path.basename(motion.path))  # fmt: skip
+                name or os.path.basename(motion.path), motion.path)  # fmt: skip
 
 
 # --- ASF/AMC ----------------------------------------------------------------------------------
@@ -226,7 +305,10 @@ def rig_from_amc(motion: asfamc.AMCMotion, name: str | None = None, frames=slice
     missing = [n for n in ASF_REQUIRED if n not in sk.bone_names]
     if missing:
         raise InputError(f"{sk.path}: missing bone {missing[0]!r} of the CMU/HDM05 skeleton")
+    check_links(sk.bone_names, sk.parents, ASF_LINKS, ASF_UNDER, sk.path, "CMU/HDM05 ASF")
+    n_all = motion.num_frames
     motion = motion._replace(values={k: v[frames] for k, v in motion.values.items()})
+    _check_frames(motion.num_frames, motion.path, f"{n_all} in the file" + _windowed(frames))
     pts, rts = _amc_points(motion, sk.unit_mm)
     zero = {k: np.zeros((1, v.shape[1])) for k, v in motion.values.items()}
     rp, _ = _amc_points(motion._replace(values=zero), sk.unit_mm)
@@ -234,7 +316,7 @@ def rig_from_amc(motion: asfamc.AMCMotion, name: str | None = None, frames=slice
     # the lower bone's local x axis: its one dof is rx
     axes = {mid: P_YUP_TO_ZUP @ sk.axes[sk.index(ASF_SPEC[key][1])][:, 0] for key, mid in HINGES}
     return _rig(pts, rts, rest, axes, ASF_SPEC, motion.fps, "asf_amc",
-                name or os.path.basename(motion.path))  # fmt: skip
+                name or os.path.basename(motion.path), sk.path)  # fmt: skip
 
 
 # --- DeepMimic ------------------------------------------------------------------------------
@@ -259,10 +341,12 @@ def rig_from_deepmimic(
     frames=slice(None),
 ) -> Rig:
     """Reduce a DeepMimic clip to a :class:`Rig` (1-link spine and neck, split in thirds)."""
+    n_all = motion.num_frames
     motion = motion._replace(
         root_pos=motion.root_pos[frames],
         rotations={k: v[frames] for k, v in motion.rotations.items()},
     )
+    _check_frames(motion.num_frames, motion.path, f"{n_all} in the file" + _windowed(frames))
     pos, rot = deepmimic.deepmimic_forward_kinematics(motion, skeleton)
     pts = {k: _points(v, DEEPMIMIC_MM) for k, v in pos.items()}
     rts = {k: _rotations(v) for k, v in rot.items()}
@@ -275,8 +359,6 @@ def rig_from_deepmimic(
     )
     rp, _ = deepmimic.deepmimic_forward_kinematics(rest_m, skeleton)
     rest = {k: _points(v[0], DEEPMIMIC_MM) for k, v in rp.items()}
-    axes = {
-        mid: P_YUP_TO_ZUP @ skeleton.axes[DEEPMIMIC_SPEC[key][1]] for key, mid in HINGES
-    }
+    axes = {mid: P_YUP_TO_ZUP @ skeleton.axes[DEEPMIMIC_SPEC[key][1]] for key, mid in HINGES}
     return _rig(pts, rts, rest, axes, DEEPMIMIC_SPEC, motion.fps, "deepmimic",
-                name or os.path.basename(motion.path))  # fmt: skip
+                name or os.path.basename(motion.path), skeleton.path)  # fmt: skip

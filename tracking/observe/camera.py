@@ -166,36 +166,81 @@ def intrinsic_matrix(camera: Camera) -> np.ndarray:
 # ----------------------------------------------------------------------------- .cal files
 
 
+#: Bounds of a plausible calibration: focal lengths and principal point (px), skew, distortion
+#: coefficients and translation (mm). Real cameras are orders of magnitude inside them; beyond
+#: them projections overflow float32 in the likelihood.
+MAX_FOCAL_PX = 1e6
+MAX_PRINCIPAL_PX = 1e6
+MAX_SKEW = 10.0
+MAX_DISTORTION = 1e3
+MAX_TRANSLATION_MM = 1e7
+#: A ``.cal`` file is 22 numbers; anything much larger is not one.
+MAX_CAL_BYTES = 64 * 1024
+
+
+def check_cal_values(values, where: str) -> np.ndarray:
+    """Check the 22 numbers of a HumanEva ``.cal`` file (``fc cc alpha_c kc R T``).
+
+    Raises:
+      InputError: not 22 finite numbers, R not a rotation, a focal length not positive, or a
+        value beyond the bounds above.
+    """
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if values.size != 22:
+        raise InputError(f"{where}: a HumanEva .cal file has 22 numbers, found {values.size}")
+    if not np.all(np.isfinite(values)):
+        raise InputError(f"{where}: calibration holds NaN or inf")
+    R = values[10:19].reshape(3, 3)
+    if (
+        np.any(np.abs(R) > 1.001)
+        or not np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+        or (np.linalg.det(R) < 0)
+    ):
+        raise InputError(f"{where}: the 9 numbers of R are not a rotation matrix")
+    if values[0] <= 0 or values[1] <= 0:
+        raise InputError(f"{where}: focal lengths must be positive, got {values[:2]}")
+    for name, part, bound in (
+        ("focal lengths", values[0:2], MAX_FOCAL_PX),
+        ("principal point", values[2:4], MAX_PRINCIPAL_PX),
+        ("skew alpha_c", values[4:5], MAX_SKEW),
+        ("distortion kc", values[5:10], MAX_DISTORTION),
+        ("translation T", values[19:22], MAX_TRANSLATION_MM),
+    ):
+        if np.any(np.abs(part) > bound):
+            raise InputError(f"{where}: {name} {part} beyond +-{bound:g}")
+    return values
+
+
 def read_cal(path: str | os.PathLike, dtype=np.float64) -> Camera:
     """Read a HumanEva ``.cal`` file (22 numbers: fc 2, cc 2, alpha_c, kc 5, R 9 row-major, T 3).
 
     Raises:
-      InputError: unreadable file, not exactly 22 finite numbers, or R not a rotation.
+      InputError: unreadable or not a file, larger than :data:`MAX_CAL_BYTES`, or what
+        :func:`check_cal_values` refuses.
     """
     path = Path(path)
     try:
+        if path.is_dir():
+            raise InputError(f"{path}: cannot read calibration file (a folder)")
+        if path.exists() and not path.is_file():  # a device or a pipe: never read to its end
+            raise InputError(f"{path}: cannot read calibration file (not a regular file)")
+        if path.exists() and path.stat().st_size > MAX_CAL_BYTES:
+            raise InputError(f"{path}: not a .cal file (larger than {MAX_CAL_BYTES} bytes)")
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: cannot read calibration file ({err})") from err
+        reason = getattr(err, "strerror", None) or err
+        raise InputError(f"{path}: cannot read calibration file ({reason})") from None
     try:
         values = np.array([float(tok) for tok in text.split()], dtype=np.float64)
     except ValueError as err:
-        raise InputError(f"{path}: calibration file holds a non-number ({err})") from err
-    if values.size != 22:
-        raise InputError(f"{path}: a HumanEva .cal file has 22 numbers, found {values.size}")
-    if not np.all(np.isfinite(values)):
-        raise InputError(f"{path}: calibration holds NaN or inf")
+        raise InputError(f"{path}: calibration file holds a non-number ({err})") from None
+    values = check_cal_values(values, str(path))
     R = values[10:19].reshape(3, 3)
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise InputError(f"{path}: the 9 numbers of R are not a rotation matrix")
-    if values[0] <= 0 or values[1] <= 0:
-        raise InputError(f"{path}: focal lengths must be positive, got {values[:2]}")
     return make_camera(values[0:2], values[2:4], values[4], values[5:10], R, values[19:22], dtype)
 
 
-def format_cal(camera: Camera) -> str:
-    """The text of a ``.cal`` file for one camera: one number per line, full precision."""
-    values = np.concatenate(
+def _cal_values(camera: Camera) -> np.ndarray:
+    return np.concatenate(
         [
             np.asarray(camera.fc, np.float64).reshape(2),
             np.asarray(camera.cc, np.float64).reshape(2),
@@ -205,11 +250,21 @@ def format_cal(camera: Camera) -> str:
             np.asarray(camera.T, np.float64).reshape(3),
         ]
     )
-    return "".join(f"{v:.17g}\n" for v in values)
+
+
+def format_cal(camera: Camera) -> str:
+    """The text of a ``.cal`` file for one camera: one number per line, full precision."""
+    return "".join(f"{v:.17g}\n" for v in _cal_values(camera))
 
 
 def write_cal(path: str | os.PathLike, camera: Camera) -> None:
-    """Write one camera as a HumanEva ``.cal`` file (atomically)."""
+    """Write one camera as a HumanEva ``.cal`` file (atomically).
+
+    Raises:
+      InputError: a camera :func:`read_cal` would refuse (NaN, not a rotation, ...): nothing is
+        written.
+    """
+    check_cal_values(_cal_values(camera), f"{path}: camera")
     with atomic_file(path) as tmp:
         tmp.write_text(format_cal(camera))
 

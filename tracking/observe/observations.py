@@ -19,8 +19,10 @@ PNG (dropped frame), an empty silhouette (the subject left the view or backgroun
 failed) and an all-foreground one (a lighting change: no information) make that camera invalid,
 and the likelihood ignores it. When no camera of a frame is valid, :func:`preprocess_masks` and
 :func:`load_frame` return ``None`` and the tracker should predict without an update. With
-``on_bad="raise"`` those cases raise :class:`~gcmfa.errors.InputError` instead. An unreadable
-PNG or a PNG of the wrong size is always an :class:`~gcmfa.errors.InputError`.
+``on_bad="raise"`` those cases raise :class:`~gcmfa.errors.InputError` instead. An unreadable,
+damaged or 16-bit PNG or a PNG of the wrong size is always an :class:`~gcmfa.errors.InputError`
+(:func:`read_mask`; :func:`gcmfa.tracking.observe.sequence.open_sequence` has checked every PNG's
+structure up front, this checks the image data as the frame is read).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import cv2
 import numpy as np
 
 from gcmfa.errors import InputError
+from gcmfa.tracking.observe.pngfile import check_png, read_png_bytes
 from gcmfa.tracking.observe.sequence import Sequence, open_sequence, silhouette_path
 
 #: Default number of silhouette samples per camera.
@@ -161,21 +164,26 @@ def preprocess_masks(
 def read_mask(path: str | os.PathLike, width: int | None = None, height: int | None = None):
     """Read one silhouette PNG as an (H, W) uint8 mask; ``None`` if the file does not exist.
 
-    Foreground is a value above 127 (or 1 in a 0/1 mask); colour images are read as grey.
+    Foreground is a value above 127 (or 1 in a 0/1 mask); colour images are read as grey. The
+    file is checked before it is decoded (:func:`~gcmfa.tracking.observe.pngfile.check_png`
+    and its image data), so a damaged PNG is refused with one message.
 
     Raises:
-      InputError: the file exists but is not a readable image, or has the wrong size.
+      InputError: the file exists but is not a readable 8-bit PNG, or has the wrong size.
     """
     path = Path(path)
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return None
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
+    data = read_png_bytes(path)
+    info = check_png(data, path, width, height)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as err:
+        raise InputError(f"{path}: not a readable image ({err})") from None
+    if img is None or img.ndim != 2 or img.dtype != np.uint8:
         raise InputError(f"{path}: not a readable image")
-    if width is not None and height is not None and img.shape != (height, width):
-        raise InputError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]}, expected {width}x{height}"
-        )
+    if img.shape != (info.height, info.width):
+        raise InputError(f"{path}: not a readable image (decoded as {img.shape})")
     threshold = 0 if img.max() == 1 else 127  # accept 0/1 masks as well as 0/255
     return np.where(img > threshold, 255, 0).astype(np.uint8)
 

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from gcmfa.atomic import check_output_dir
 from gcmfa.tracking.mocap.kinematics import forward_kinematics, markers_from_joints
 from gcmfa.tracking.mocap.skeleton import JOINT_NAMES, MARKER_NAMES
 from gcmfa.tracking.observe.body import (
@@ -221,6 +222,7 @@ def render_sequence(
     recentre: bool = True,
     first_frame: int = 0,
     progress: bool = False,
+    force: bool = False,
 ) -> dict:
     """Render a clip into the sequence layout of :mod:`gcmfa.tracking.observe.sequence`.
 
@@ -249,10 +251,12 @@ def render_sequence(
       first_frame: index of the first rendered frame in the source clip (for ``meta.json`` and
         the noise seeds).
       progress: show a progress bar on stderr.
+      force: replace an earlier ``gcmfa render`` output at ``out`` (any other folder is refused).
 
     Returns:
       The ``meta.json`` content.
     """
+    check_output_dir(out, command="render", force=force)  # before the rendering work
     params = noise_params(noise)
     if cameras is None:
         camera_names, cameras = default_rig(width, height)
@@ -323,4 +327,5 @@ def render_sequence(
                 "end": [float(r) for r in body.radius_end],
             },
         },
+        force=force,
     )
