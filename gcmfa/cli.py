@@ -6,13 +6,19 @@ sub-command and sets ``func`` (called with the parsed arguments; returns the exi
 ``gcmfa data list`` does not import NumPyro, ArviZ and scikit-learn for ``fit`` and ``compare``.
 Bad input (:class:`gcmfa.errors.InputError`, ``FileNotFoundError``, a file-system error on a path
 the user gave, or arguments argparse refuses) prints one ``error:`` line and exits 2.
+
+The verbs that compile JAX programs use JAX's persistent compilation cache
+(:func:`use_compilation_cache`), so a user's second ``gcmfa fit`` of the same shapes does not
+compile again.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 from gcmfa import __version__
 from gcmfa.errors import InputError
@@ -29,6 +35,40 @@ COMMANDS = {
     "track": "track",
     "evaluate": "evaluate",
 }
+
+
+# verbs that run no JAX program (they do not import JAX at all)
+NO_JAX = {"data", "evaluate"}
+CACHE_ENV = "GCMFA_CACHE"
+CACHE_MIN_COMPILE_SECONDS = 0.2  # most of a fit's programs compile in 0.2-3 s; smaller ones re-compile
+
+
+def cache_dir() -> Path | None:
+    """Where compiled programs are kept: ``$GCMFA_CACHE``, else ``$XDG_CACHE_HOME/gcmfa/jax``
+    (``~/.cache/gcmfa/jax``); ``GCMFA_CACHE=off`` turns the cache off (``None``)."""
+    value = os.environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "0", "off", "no", "false") else Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "gcmfa" / "jax"
+
+
+def use_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache at :func:`cache_dir` (unless the user already
+    configured one); returns the folder, or ``None`` when off. A cache that cannot be created is
+    skipped silently: it only saves time."""
+    import jax  # here, so that the verbs of NO_JAX never import it
+
+    folder = cache_dir()
+    if folder is None or jax.config.jax_compilation_cache_dir:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
+    return folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if args.command not in NO_JAX:
+        use_compilation_cache()
     try:
         status = args.func(args)
     except (InputError, FileNotFoundError, NotImplementedError) as err:

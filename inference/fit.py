@@ -58,6 +58,7 @@ __all__ = [
     "fit_post_coordination",
     "fit_summary",
     "fit_svi_method",
+    "noise_shares",
     "fit_vbgcmfa",
     "register_fit_method",
 ]
@@ -80,7 +81,10 @@ class FitOptions:
     Attributes:
       max_components, max_latent_dim: the capacity K and d_max of model selection.
       components, latent_dim: a fixed S and d (both or neither; no model selection).
-      init: the latent initialisation, one of :data:`gcmfa.inference.initialise.METHODS`.
+      init: the latent initialisation, one of :data:`gcmfa.inference.initialise.METHODS`
+        (default Isomap: on the development half of the selection panel the paper's LLE left the
+        S-curves at 9.6x the noise floor (median) and collapsed separated clusters; Isomap 1.2x;
+        ``docs/decisions.md``, "Model search").
       seed: seed of the initialisation's k-means / embedding and of the split draws.
       restarts: repeat with seeds ``seed, seed + 1, ...`` and keep the highest F.
       prior: the prior objects (:class:`gcmfa.models.priors.GCMFAPrior`); ``None``: the
@@ -88,7 +92,7 @@ class FitOptions:
       dtype: working float dtype (``None``: float64 under ``jax_enable_x64``, else float32).
       max_iter, tol: sweeps per re-convergence and the relative change of F that stops them.
       noise: ``"diagonal"`` (the paper's shared diagonal $\\Psi$) or ``"isotropic"``.
-      n_neighbors, eigen_solver: the LLE initialisation's neighbourhood and eigen-solver.
+      n_neighbors, eigen_solver: the LLE / Isomap neighbourhood and LLE's eigen-solver.
       search: the model search (:class:`gcmfa.inference.selection.SearchConfig`); ``None``: the
         method's own (:data:`FIT_METHODS`).
       svi: the ``svi`` method's settings.
@@ -98,7 +102,7 @@ class FitOptions:
     max_latent_dim: int = 5
     components: int | None = None
     latent_dim: int | None = None
-    init: str = "lle"
+    init: str = "isomap"
     seed: int = 0
     restarts: int = 1
     prior: GCMFAPrior | None = dataclasses.field(default=None, compare=False)
@@ -214,6 +218,27 @@ def fit_summary(
     }
 
 
+NOISE_WARNING_SHARE = 0.5
+"""A coordinate whose variance is more than this share noise ($E[\\Psi_{ii}] / \\mathrm{Var}(x_i)$)
+is named in the summary's ``noise_warning``: the model leaves it unexplained (e.g. the S-curve's
+axis-aligned height under the diagonal $\\Psi$, README "Noise models")."""
+
+
+def noise_shares(x, noise_variances) -> np.ndarray:
+    """Per coordinate, the share of the data's variance the fit calls noise, (D,) in [0, 1]."""
+    var = np.var(np.asarray(x, np.float64), axis=0)
+    psi = np.broadcast_to(np.asarray(noise_variances, np.float64), var.shape)
+    return np.clip(psi / np.maximum(var, np.finfo(np.float64).tiny), 0.0, 1.0)
+
+
+def _noise_report(x, params: GCMFAParams) -> dict:
+    share = noise_shares(x, params.noise_variances)
+    return {
+        "noise_share": [round(float(v), 4) for v in share],
+        "noise_warning": np.flatnonzero(share > NOISE_WARNING_SHARE).tolist(),
+    }
+
+
 def _header(summary: dict, options: FitOptions, prior: GCMFAPrior, **extra) -> dict:
     """The model file's JSON header: what every method records, then its own keys."""
     return {
@@ -288,7 +313,7 @@ def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | N
     summary = fit_summary(
         "vbgcmfa", num_components=result.num_components, latent_dim=params.latent_dim,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result,
+        seconds=time.perf_counter() - t0, selection=result, **_noise_report(x, params),
     )  # fmt: skip
     meta = _header(
         summary, options, backend.prior, init=options.init, noise=options.noise,
@@ -348,7 +373,7 @@ def fit_post_coordination(x, options: FitOptions = FitOptions(), *, progress=Non
     summary = fit_summary(
         "post-coordination", num_components=result.num_components, latent_dim=d,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result,
+        seconds=time.perf_counter() - t0, selection=result, **_noise_report(x, params),
     )  # fmt: skip
     meta = _header(
         summary, options, backend.prior,

@@ -161,6 +161,12 @@ def initialise(
     """
     if method not in METHODS:
         raise ValueError(f"init method must be one of {METHODS}, got {method!r}")
+    if method != "pca" and latent_dim > x.shape[1]:  # PCA pads surplus dimensions with noise
+        raise InputError(
+            f"the {method} initialisation cannot give {latent_dim} latent dimensions to "
+            f"{x.shape[1]}-dimensional data: use a latent dimension of at most {x.shape[1]} "
+            "(or --init pca)"
+        )
     if method == "lle":
         z = lle_coordinates(
             x, latent_dim, n_neighbors=n_neighbors, eigen_solver=eigen_solver, seed=seed

@@ -203,6 +203,25 @@ def data_to_latent(
     return LatentPosterior(resp, mean, cov)
 
 
+@jax.jit
+def log_density(params: GCMFAParams, x: Array) -> Array:
+    """Return $\\log p(x) = \\log \\sum_s \\pi_s N(x; \\mu_s, \\Lambda_s \\Sigma_s \\Lambda_s^T + \\Psi)$.
+
+    The GCMFA as a density over the whole data space (the normaliser of Eq. 6's $p(s \\mid x)$),
+    by Woodbury and the matrix determinant lemma: $O(S D d^2)$ per point, never a $D \\times D$
+    inverse. x (..., D) -> (...,).
+    """
+    _, _, logits = _exact_posterior(params, x, _component_terms(params))
+    return jax.scipy.special.logsumexp(logits, axis=-1)
+
+
+@jax.jit
+def component_posterior(params: GCMFAParams, x: Array) -> Array:
+    """Return the exact $p(s \\mid x)$ of Eq. 6, (..., S): the soft assignment of each point."""
+    resp, _, _ = _exact_posterior(params, x, _component_terms(params))
+    return resp
+
+
 @partial(jax.jit, static_argnames=("method", "num_iter"))
 def reconstruct(
     params: GCMFAParams, x: Array, *, method: str = "variational", num_iter: int = 30

@@ -45,6 +45,7 @@ __all__ = [
     "Record",
     "SearchConfig",
     "SelectionResult",
+    "TABLE6_SEARCH",
     "VBGCMFA_SEARCH",
     "select_structure",
 ]
@@ -110,10 +111,17 @@ class SearchConfig:
 BEAL_SEARCH = SearchConfig()
 """Beal's VBMFA search: random split directions, one try per parent, no merges."""
 
-VBGCMFA_SEARCH = SearchConfig(split_axes=2, merge_tries=3)
-"""The VBGCMFA's default search: Beal's with principal-axis splits and merges. Chosen by F and the
-S-curve reconstruction (Roweis seeds 0, 2, 4 and the Table 6 mocap actions: F rose on all fifteen
-but one walk fit; ``docs/decisions.md``, "Model search")."""
+VBGCMFA_SEARCH = SearchConfig(split_axes=2, merge_tries=3, tries_per_parent=3, latent_source="initial")
+"""The VBGCMFA's default search: Beal's with principal-axis splits (three tries per parent and
+pass, so that both axes are tried before a random direction), proposals started from the initial
+latent coordinates, and merges. Principal axes and merges were chosen by F and the S-curve
+reconstruction (Roweis seeds 0, 2, 4 and the Table 6 mocap actions); the three tries and the
+initial latents on the development half of the selection panel (``bench/selection_panel.py
+--half dev``; ``docs/decisions.md``, "Model search")."""
+
+TABLE6_SEARCH = SearchConfig(split_axes=2, merge_tries=3)
+"""The search the Table 6 models were fitted and their capacities chosen with (the VBGCMFA's
+default before the selection panel); kept so that the table reruns as measured."""
 
 # ----------------------------------------------------------------------------- history
 

@@ -63,3 +63,51 @@ def random_params(
         latent_variances=jnp.full((num_components, latent_dim), latent_std**2, dtype),
         noise_variances=jnp.full((obs_dim,), noise_std**2, dtype),
     )
+
+
+def random_gcmfa(
+    key: Array,
+    config: GCMFAConfig,
+    *,
+    component_dims,
+    weights,
+    separation: float,
+    noise_std: float,
+    dtype=jnp.float32,
+) -> GCMFAParams:
+    """Random GCMFA parameters with a known dimension per component (the selection panel's truth).
+
+    Component s uses the first ``component_dims[s]`` of the d latent columns (the others are
+    zero, as ARD would leave them); its columns are orthonormal in data space with norms drawn
+    from U(0.7, 1.5), so a component is a flat ellipsoidal strip of unit-scale extent. The means
+    are N(0, separation^2 / (2 D) I), so that the expected distance between two means is
+    ``separation`` (in units of the latent standard deviation, 1): 2 overlaps, 10 is far apart.
+    The noise is diagonal, its per-coordinate variances ``noise_std^2`` times U(0.5, 1.5).
+
+    Args:
+      key: PRNG key.
+      config: S, d (the largest component dimension), D.
+      component_dims: (S,) ints in [1, d].
+      weights: (S,) mixture weights (normalised here).
+      separation: expected distance between two component means.
+      noise_std: typical noise standard deviation.
+    """
+    s_, d, dd = config.num_components, config.latent_dim, config.obs_dim
+    dims = jnp.asarray(component_dims)
+    k_mu, k_lam, k_norm, k_psi = jax.random.split(key, 4)
+    means = separation / jnp.sqrt(2.0 * dd) * jax.random.normal(k_mu, (s_, dd), dtype)
+    q, _ = jnp.linalg.qr(jax.random.normal(k_lam, (s_, dd, d), dtype))
+    norms = jax.random.uniform(k_norm, (s_, d), dtype, 0.7, 1.5)
+    used = jnp.arange(d)[None, :] < dims[:, None]  # (S, d)
+    loadings = q * jnp.where(used, norms, 0.0)[:, None, :]
+    centres = jnp.zeros((s_, d), dtype).at[:, 0].set(3.0 * jnp.arange(s_, dtype=dtype))
+    w = jnp.asarray(weights, dtype)
+    psi = noise_std**2 * jax.random.uniform(k_psi, (dd,), dtype, 0.5, 1.5)
+    return GCMFAParams(
+        weights=w / jnp.sum(w),
+        means=means,
+        loadings=loadings,
+        centres=centres,
+        latent_variances=jnp.ones((s_, d), dtype),
+        noise_variances=psi,
+    )

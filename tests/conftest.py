@@ -9,12 +9,17 @@ tests ask XLA for its cheapest CPU code generation (LLVM -O0, no expensive passe
 2-core machine, 20-30 % less time on the compile-bound tests (the optimisation level changes code
 speed, not the float semantics; the S = 1 SVI agreement test printed the same errors with and
 without). An ``XLA_FLAGS`` already set is left alone.
+
+The command line's persistent compilation cache is off in the suite (``GCMFA_CACHE=off``): the
+in-process CLI tests would otherwise share one cache folder across tests and runs;
+``tests/test_compilation_cache.py`` checks the cache itself in a fresh process.
 """
 
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("GCMFA_FAST", "1")
+os.environ.setdefault("GCMFA_CACHE", "off")
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 )

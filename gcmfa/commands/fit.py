@@ -68,7 +68,8 @@ def add_parser(subparsers) -> None:
         choices=list(FIT_METHODS),
         help="; ".join(f"{m.name}: {m.description}" for m in FIT_METHODS.values()),
     )
-    p.add_argument("--init", default="lle", choices=INIT_METHODS, help="latent initialisation")
+    p.add_argument("--init", default="isomap", choices=INIT_METHODS,
+                   help="latent initialisation (default isomap: docs/decisions.md)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--restarts", type=int, default=1, help="repeat with seeds seed.. and keep the highest F"
@@ -170,8 +171,8 @@ def run_fit(args) -> int:
     options = fit_options(args, method)
     check_output_file(args.out, force=args.force)
     x, layout = load_data(args.data)
-    if args.init == "lle" and x.shape[0] <= options.n_neighbors + 1:
-        raise InputError(f"{args.data}: too few rows for LLE ({x.shape[0]})")
+    if args.init in ("lle", "isomap") and x.shape[0] <= options.n_neighbors + 1:
+        raise InputError(f"{args.data}: too few rows for {args.init} ({x.shape[0]})")
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     t0 = time.perf_counter()
@@ -193,6 +194,12 @@ def run_fit(args) -> int:
     save_model(args.out, fitted)
     summary = dict(out.summary)
     summary.update(seconds=seconds, out=str(args.out), method=args.method)
+    noisy = summary.get("noise_warning") or []
+    if noisy:
+        shares = ", ".join(f"{i}: {summary['noise_share'][i]:.0%}" for i in noisy)
+        hint = " (try --noise isotropic)" if args.noise == "diagonal" else ""
+        print(f"gcmfa fit: warning: the model calls most of these coordinates' variance noise "
+              f"({shares}); it does not explain them{hint}", file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps(summary))
     else:

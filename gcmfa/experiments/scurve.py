@@ -136,15 +136,12 @@ def fit_method(
     """Fit one method with model selection (:data:`gcmfa.inference.fit.FIT_METHODS`).
 
     ``overrides`` name :class:`~gcmfa.inference.fit.FitOptions` or
-    :class:`~gcmfa.inference.selection.SearchConfig` fields. The experiment's own settings (S <= 16,
-    d_max = 3; for the VBGCMFA ``init="isomap"``, ``tries_per_parent=3``,
-    ``latent_source="initial"``) and why: ``docs/decisions.md``, "S-curve experiment".
+    :class:`~gcmfa.inference.selection.SearchConfig` fields. The library's defaults but for the
+    capacity (S <= 16, d_max = 3, the user's ``--max-components 16 --max-latent-dim 3``) and the
+    quick mode's shorter fits (``docs/decisions.md``, "S-curve experiment").
     """
     fields = dict(max_components=16, max_latent_dim=3, seed=seed, noise=noise_model)
     search = {}
-    if method == "vbgcmfa":
-        fields["init"] = "isomap"
-        search.update(tries_per_parent=3, latent_source="initial")
     if quick:
         fields.update(max_iter=150, tol=1e-5)
         search["max_failures"] = 12

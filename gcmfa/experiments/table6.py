@@ -52,6 +52,7 @@ from gcmfa.experiments.table6_report import (
 )
 from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
 from gcmfa.inference.io import save_model
+from gcmfa.inference.selection import TABLE6_SEARCH
 from gcmfa.tracking.evaluate import evaluate_result
 from gcmfa.tracking.filters import registry
 from gcmfa.tracking.filters.base import save_tracking_prior, tracking_prior_from_clips
@@ -158,6 +159,7 @@ def _fit_action(action: str, out: Path, settings: dict, seed: int, held_out=()):
         init="pca",
         seed=seed,
         max_iter=settings["max_iter"],
+        search=TABLE6_SEARCH,  # what the table and its capacities were measured with
     )
     fit = fit_vbgcmfa(train.pose[take], options)
     fit_seconds = time.perf_counter() - tic

@@ -239,6 +239,8 @@ BAD_FLAGS = [
     ["compare", "x.npy", "--lr", "-0.1"],
     ["compare", "x.npy", "--guides", ","],
     ["compare", "x.npy", "--seed", "-1"],
+    ["fit", "x.npy", "--out", "m_new.npz", "--max-latent-dim", "5"],  # more than D = 4
+    ["compare", "x.npy", "--components", "2", "--latent-dim", "5", "--init", "lle"],
     ["render", "walk:0", "--out", "seq", "--fps", "0"],
     ["render", "walk:0", "--out", "seq", "--fps", "nan"],
     ["render", "walk:0", "--out", "seq", "--fps", "-60"],

@@ -207,3 +207,34 @@ def test_bad_model_and_latents(tmp_path, capsys, data_file):
         ["reconstruct", str(tmp_path / "ok.npz"), str(tmp_path / "g3.npy"), "--out", str(out)],
         out,
     )
+
+
+def test_a_coordinate_left_as_noise_is_named(tmp_path, capsys):
+    """An axis-aligned coordinate the latent space does not carry (independent of the curve the
+    components follow) is absorbed by the diagonal Psi: the fit says so, and names it."""
+    rng = np.random.default_rng(0)
+    t = rng.uniform(-2, 2, 300)
+    curve = np.stack([t, t**2], 1) + 0.03 * rng.standard_normal((300, 2))
+    x = np.column_stack([curve, rng.uniform(0, 1, 300)])  # coordinate 2: independent
+    np.save(tmp_path / "x.npy", x)
+    argv = ["fit", str(tmp_path / "x.npy"), "--components", "2", "--latent-dim", "1", "--json"]
+    assert main([*argv, "--out", str(tmp_path / "a.npz")]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["noise_warning"] == [2] and summary["noise_share"][2] > 0.9
+    assert "warning" in err and "2: " in err and "--noise isotropic" in err
+    np.save(tmp_path / "c.npy", curve)  # the curve alone is explained: no warning
+    assert main(["fit", str(tmp_path / "c.npy"), "--components", "2", "--latent-dim", "1",
+                 "--json", "--out", str(tmp_path / "b.npz")]) == 0  # fmt: skip
+    out, err = capsys.readouterr()
+    assert json.loads(out.strip().splitlines()[-1])["noise_warning"] == [] and "warning" not in err
+
+
+def test_more_latent_dimensions_than_data_dimensions_is_refused_in_one_line(tmp_path, capsys):
+    np.save(tmp_path / "x.npy", np.random.default_rng(0).standard_normal((60, 3)))
+    for init in ("lle", "isomap"):
+        argv = ["fit", str(tmp_path / "x.npy"), "--max-latent-dim", "4", "--init", init, "--out",
+                str(tmp_path / "m.npz")]  # fmt: skip
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "at most 3" in err[0] and not (tmp_path / "m.npz").exists()

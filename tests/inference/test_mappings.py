@@ -7,9 +7,11 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from gcmfa.inference.mappings import (
+    component_posterior,
     data_to_latent,
     latent_responsibilities,
     latent_to_data,
+    log_density,
     reconstruct,
 )
 from gcmfa.models.synthetic import random_params, sample_gcmfa
@@ -71,6 +73,30 @@ def test_exact_posterior_matches_bayes(model):
         np.testing.assert_allclose(np.asarray(post.resp[n]), w, atol=1e-9)
         np.testing.assert_allclose(np.asarray(post.mean[n]), mean, rtol=1e-8, atol=1e-9)
         np.testing.assert_allclose(np.asarray(post.cov[n]), cov, rtol=1e-7, atol=1e-9)
+
+
+def test_log_density_is_the_dense_gaussian_mixture(model):
+    """log p(x) by Woodbury equals scipy's dense D x D mixture (full latent covariances too)."""
+    params, x, _, _ = model
+    p = _np(params)
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((3, 2, 2))
+    full = np.einsum("sij,skj->sik", a, a) + 0.5 * np.eye(2)
+    for lat in (p.latent_variances, full):
+        q = p._replace(latent_variances=lat)
+        sig = [np.diag(v) if v.ndim == 1 else v for v in lat]
+        logw = np.stack([
+            np.log(q.weights[s]) + multivariate_normal.logpdf(
+                x[:9], q.means[s], q.loadings[s] @ sig[s] @ q.loadings[s].T + np.diag(q.noise_variances))
+            for s in range(3)
+        ], axis=1)  # fmt: skip
+        expected = np.logaddexp.reduce(logw, axis=1)
+        jq = GCMFAParams(*(jnp.asarray(v) for v in q))
+        np.testing.assert_allclose(np.asarray(log_density(jq, jnp.asarray(x[:9]))), expected,
+                                   rtol=1e-10)  # fmt: skip
+        resp = np.exp(logw - expected[:, None])
+        np.testing.assert_allclose(np.asarray(component_posterior(jq, jnp.asarray(x[:9]))), resp,
+                                   atol=1e-10)  # fmt: skip
 
 
 def test_variational_fixed_point_and_agreement(model):

@@ -1,0 +1,79 @@
+"""Model selection on fresh data: the selection panel (:mod:`gcmfa.experiments.selection_panel`).
+
+    python bench/selection_panel.py --half dev --out bench/results/selection_panel/dev.json
+    python bench/selection_panel.py --half heldout --out bench/results/selection_panel/heldout.json
+
+Settings are chosen on ``--half dev`` only; ``--half heldout`` is what is reported. The JSON holds
+the provenance (commit, packages, machine, load), every case's result and the rates per method
+(:func:`~gcmfa.experiments.selection_panel.summarise`). It is rewritten after every case, so an
+interrupted run keeps what it finished; ``--resume`` skips the cases already in ``--out``.
+``--set NAME=VALUE`` passes a :class:`~gcmfa.inference.fit.FitOptions` or
+:class:`~gcmfa.inference.selection.SearchConfig` field to every fit (a
+development setting; the file records it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from gcmfa.atomic import atomic_file
+from gcmfa.experiments.provenance import load_now, provenance
+from gcmfa.experiments.selection_panel import HALVES, panel, run_case, summarise
+
+
+def _setting(text: str) -> tuple[str, object]:
+    name, _, value = text.partition("=")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--half", choices=[*HALVES, "all"], required=True)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--kinds", nargs="+", default=["scurve", "gcmfa"], choices=["scurve", "gcmfa"])
+    p.add_argument("--methods", nargs="+", default=["vbgcmfa", "post-coordination"])
+    p.add_argument("--limit", type=int, default=None, help="the first LIMIT cases of each kind")
+    p.add_argument("--set", dest="settings", action="append", default=[], type=_setting,
+                   metavar="NAME=VALUE", help="a FitOptions field for every fit")  # fmt: skip
+    p.add_argument("--resume", action="store_true")
+    args = p.parse_args(argv)
+
+    cases = [c for c in panel() if args.half in ("all", c.half) and c.kind in args.kinds]
+    if args.limit is not None:
+        cases = [c for k in args.kinds for c in [c for c in cases if c.kind == k][: args.limit]]
+    settings = dict(args.settings)
+    results, resumed = [], []
+    head = {"provenance": provenance(), "half": args.half, "methods": args.methods,
+            "settings": settings, "command": " ".join(["python", *sys.argv])}  # fmt: skip
+    if args.resume and args.out.exists():
+        old = json.loads(args.out.read_text())
+        results, resumed = old["cases"], [*old.get("resumed", []), head["provenance"]]
+        head = {k: old[k] for k in head}  # the first run's provenance and command
+    done = {r["case"]["name"] for r in results}
+
+    def write():
+        out = {**head, "resumed": resumed, "load_at_end": load_now(),
+               "summary": {h or "all": summarise(results, h) for h in (*HALVES, None)},
+               "cases": results}  # fmt: skip
+        with atomic_file(args.out) as tmp:
+            tmp.write_text(json.dumps(out, indent=1))
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for case in tqdm([c for c in cases if c.name not in done], desc="panel"):
+        results.append(run_case(case, methods=args.methods, **settings))
+        write()
+    write()  # a resumed run with nothing left re-summarises with the current code
+    print(json.dumps(summarise(results), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
