@@ -2,7 +2,8 @@
 
     python bench/fit_time.py [--short] [--out bench/results/fit_time.json]
 
-- ``scurve``: 1200 S-curve points (Roweis generator, noise 0.06), VBGCMFA with splits + ARD.
+- ``scurve``: 1200 S-curve points (Roweis generator, noise 0.06), VBGCMFA with splits + ARD
+  (the library's default initialisation and search).
 - ``mocap``: up to 3000 x 28 pose vectors of the shipped ``walk`` training split
   (:func:`gcmfa.tracking.mocap.datasets.load_action`); if the mocap package or data is missing, synthetic
   28-D data from a random GCMFA (S=6, d=3) is used and the JSON says so.
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcmfa.atomic import atomic_file
+from gcmfa.experiments.provenance import load_now, provenance
 from gcmfa.experiments.scurve import make_data
 from gcmfa.inference import cavi, cavi_driver
 from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
@@ -85,6 +87,8 @@ def main(argv=None) -> int:
     short = dict(max_iter=150, tol=1e-5, search=replace(VBGCMFA_SEARCH, max_failures=4))
     opts = short if args.short else {}
     result = {
+        "provenance": provenance(),
+        "init": FitOptions().init,
         "machine": platform.platform(),
         "devices": [str(dv) for dv in jax.devices()],
         "dtype": "float32",
@@ -94,7 +98,7 @@ def main(argv=None) -> int:
     if not args.skip_fits:
         x, _, _ = make_data("roweis", 1200, 0.06, 0)
         t0 = time.perf_counter()
-        out = fit_vbgcmfa(x, FitOptions(max_components=16, max_latent_dim=3, init="lle", **opts))
+        out = fit_vbgcmfa(x, FitOptions(max_components=16, max_latent_dim=3, **opts))
         result["fits"]["scurve"] = {
             "seconds": time.perf_counter() - t0,
             **{k: v for k, v in out.summary.items() if k != "elbo_trace"},
@@ -102,7 +106,7 @@ def main(argv=None) -> int:
         print("scurve", result["fits"]["scurve"], file=sys.stderr, flush=True)
         xm, source = _mocap(3000)
         t0 = time.perf_counter()
-        out = fit_vbgcmfa(xm, FitOptions(max_components=20, max_latent_dim=8, init="pca", **opts))
+        out = fit_vbgcmfa(xm, FitOptions(max_components=20, max_latent_dim=8, **opts))
         result["fits"]["mocap"] = {
             "source": source,
             "shape": list(xm.shape),
@@ -115,6 +119,7 @@ def main(argv=None) -> int:
     for r in rows:
         r["ratio_to_N1000_K5"] = r["seconds_per_sweep"] / base
     result["per_sweep"] = rows
+    result["load_at_end"] = load_now()
     path = Path(args.out)
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(result, indent=1))

@@ -7,7 +7,8 @@ Settings are chosen on ``--half dev`` only; ``--half heldout`` is what is report
 the provenance (commit, packages, machine, load), every case's result and the rates per method
 (:func:`~gcmfa.experiments.selection_panel.summarise`). It is rewritten after every case, so an
 interrupted run keeps what it finished; ``--resume`` skips the cases already in ``--out``.
-``--set NAME=VALUE`` passes a :class:`~gcmfa.inference.fit.FitOptions` or
+``--report HALF FILE...`` prints the markdown table of the README from result files (one file
+per method may be given). ``--set NAME=VALUE`` passes a :class:`~gcmfa.inference.fit.FitOptions` or
 :class:`~gcmfa.inference.selection.SearchConfig` field to every fit (a
 development setting; the file records it).
 """
@@ -34,7 +35,51 @@ def _setting(text: str) -> tuple[str, object]:
         return name, value
 
 
+ROWS = (
+    ("S-curves within 1.3x the floor on every coordinate", "scurve_within_1.3_floor", "share"),
+    ("S-curves: worst coordinate's ratio to the floor, median", "scurve_max_ratio_median", "num"),
+    ("GCMFAs with S exact", "gcmfa_s_exact", "share"),
+    ("GCMFAs with every component's d exact", "gcmfa_dims_exact", "share"),
+    ("GCMFAs: adjusted Rand index, mean", "gcmfa_ari_mean", "num"),
+    ("GCMFAs with ARI >= 0.95", "gcmfa_ari_ge_0.95", "share"),
+    ("cases with held-out log-likelihood >= the BIC-chosen GMM's", "heldout_loglik_ge_gmm_bic", "frac"),
+    ("seconds per fit, mean", "seconds_mean", "num"),
+)
+
+
+def report(paths: list[Path], half: str) -> str:
+    """A markdown table of the rates of every method in the result files ``paths`` (one ``half``)."""
+    cases = [r for p in paths for r in json.loads(Path(p).read_text())["cases"]]
+    by_method = {}
+    for r in cases:  # one file per method is allowed: merge the cases' methods by name
+        for m, v in r["methods"].items():
+            by_method.setdefault(m, {})[r["case"]["name"]] = {**r, "methods": {m: v}}
+    rates = {m: summarise(list(rows.values()), half)[m] for m, rows in sorted(by_method.items())}
+    counts = {m: (v["scurves"], v["gcmfas"]) for m, v in rates.items()}
+    lines = ["| " + half + " half | " + " | ".join(f"{m} ({n[0]} + {n[1]} cases)" for m, n in
+             counts.items()) + " |", "|---|" + "---|" * len(rates)]  # fmt: skip
+    for label, key, kind in ROWS:
+        cells = []
+        for v in rates.values():
+            n = {"scurve": v["scurves"], "gcmfa": v["gcmfas"]}.get(key.split("_")[0])
+            n = v["scurves"] + v["gcmfas"] if n is None else n
+            value = v[key]
+            if value is None:
+                cells.append("")
+            elif kind in ("share", "frac"):
+                cells.append(f"{round(value * n)} / {n}")
+            else:
+                cells.append(f"{value:.2f}")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv and argv[0] == "--report":  # python bench/selection_panel.py --report HALF FILE...
+        print(report([Path(f) for f in argv[2:]], argv[1]))
+        return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--half", choices=[*HALVES, "all"], required=True)
     p.add_argument("--out", required=True, type=Path)

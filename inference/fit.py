@@ -33,6 +33,7 @@ from gcmfa.inference.guide_params import svi_params_to_posterior
 from gcmfa.inference.initialise import METHODS as INIT_METHODS
 from gcmfa.inference.initialise import initialise, kmeans_responsibilities
 from gcmfa.inference.io import FittedModel
+from gcmfa.inference.noise_share import noise_report
 from gcmfa.inference.posterior import posterior_means
 from gcmfa.inference.selection import (
     BEAL_SEARCH,
@@ -58,7 +59,6 @@ __all__ = [
     "fit_post_coordination",
     "fit_summary",
     "fit_svi_method",
-    "noise_shares",
     "fit_vbgcmfa",
     "register_fit_method",
 ]
@@ -218,27 +218,6 @@ def fit_summary(
     }
 
 
-NOISE_WARNING_SHARE = 0.5
-"""A coordinate whose variance is more than this share noise ($E[\\Psi_{ii}] / \\mathrm{Var}(x_i)$)
-is named in the summary's ``noise_warning``: the model leaves it unexplained (e.g. the S-curve's
-axis-aligned height under the diagonal $\\Psi$, README "Noise models")."""
-
-
-def noise_shares(x, noise_variances) -> np.ndarray:
-    """Per coordinate, the share of the data's variance the fit calls noise, (D,) in [0, 1]."""
-    var = np.var(np.asarray(x, np.float64), axis=0)
-    psi = np.broadcast_to(np.asarray(noise_variances, np.float64), var.shape)
-    return np.clip(psi / np.maximum(var, np.finfo(np.float64).tiny), 0.0, 1.0)
-
-
-def _noise_report(x, params: GCMFAParams) -> dict:
-    share = noise_shares(x, params.noise_variances)
-    return {
-        "noise_share": [round(float(v), 4) for v in share],
-        "noise_warning": np.flatnonzero(share > NOISE_WARNING_SHARE).tolist(),
-    }
-
-
 def _header(summary: dict, options: FitOptions, prior: GCMFAPrior, **extra) -> dict:
     """The model file's JSON header: what every method records, then its own keys."""
     return {
@@ -313,7 +292,7 @@ def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | N
     summary = fit_summary(
         "vbgcmfa", num_components=result.num_components, latent_dim=params.latent_dim,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result, **_noise_report(x, params),
+        seconds=time.perf_counter() - t0, selection=result, **noise_report(x, params),
     )  # fmt: skip
     meta = _header(
         summary, options, backend.prior, init=options.init, noise=options.noise,
@@ -373,7 +352,7 @@ def fit_post_coordination(x, options: FitOptions = FitOptions(), *, progress=Non
     summary = fit_summary(
         "post-coordination", num_components=result.num_components, latent_dim=d,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result, **_noise_report(x, params),
+        seconds=time.perf_counter() - t0, selection=result, **noise_report(x, params),
     )  # fmt: skip
     meta = _header(
         summary, options, backend.prior,
