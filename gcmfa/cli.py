@@ -40,7 +40,10 @@ COMMANDS = {
 # verbs that run no JAX program (they do not import JAX at all)
 NO_JAX = {"data", "evaluate"}
 CACHE_ENV = "GCMFA_CACHE"
-CACHE_MIN_COMPILE_SECONDS = 0.2  # most of a fit's programs compile in 0.2-3 s; smaller ones re-compile
+# Store every compiled program: a fit's programs mostly compile in < 0.2 s each, and together they are
+# the start-up time. Measured (a fixed S = 2 fit of 200 x 3 points, 2 cores): 5.1 s with no cache, 3.9 s
+# with a 0.2 s threshold (2 programs kept), 2.9 s with none (75 programs, 0.5 MB).
+CACHE_MIN_COMPILE_SECONDS = 0.0
 
 
 def cache_dir() -> Path | None:
@@ -67,7 +70,8 @@ def use_compilation_cache() -> Path | None:
     except OSError:
         return None
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:  # the user's, if set
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
     return folder
 
 

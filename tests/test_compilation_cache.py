@@ -10,7 +10,10 @@ from gcmfa.cli import cache_dir
 
 
 def _fit(tmp_path, cache, out):
-    env = {**os.environ, "GCMFA_CACHE": str(cache), "JAX_ENABLE_X64": "0"}
+    # every program is stored (no compile-time threshold), so which ones are is not a matter of
+    # how long each took to compile on a busy machine
+    env = {**os.environ, "GCMFA_CACHE": str(cache), "JAX_ENABLE_X64": "0",
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}  # fmt: skip
     env.pop("XLA_FLAGS", None)
     argv = [sys.executable, "-m", "gcmfa.cli", "fit", str(tmp_path / "x.npy"), "--out",
             str(tmp_path / out), "--components", "2", "--latent-dim", "1"]  # fmt: skip
