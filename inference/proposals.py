@@ -12,7 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-__all__ = ["choose_parent", "merge_components", "prune_components", "split_component"]
+__all__ = [
+    "choose_parent",
+    "merge_components",
+    "merge_likelihood_ratios",
+    "prune_components",
+    "split_component",
+]
 
 
 @jax.jit
@@ -75,6 +81,47 @@ def merge_components(resp: Array, keep: int, drop: int) -> Array:
     ``keep``'s."""
     resp = jnp.asarray(resp)
     return resp.at[:, keep].add(resp[:, drop]).at[:, drop].set(0.0)
+
+
+@jax.jit
+def merge_likelihood_ratios(x: Array, resp: Array, ridge) -> Array:
+    """How well one Gaussian explains each pair of components' points: a merge ranking.
+
+    $L_{ac} = \\ell(a \\cup c) - \\ell(a) - \\ell(c)$ with $\\ell(A) = -\\tfrac{N_A}{2}(\\log|C_A +
+    \\text{ridge}\\,I| + D)$ the maximised Gaussian log-likelihood of the soft set A (weights
+    ``resp``, moments $N_A$, mean, covariance $C_A$). Two pieces of one flat component (what a
+    greedy split search leaves) lose little when pooled; two components with different means or
+    subspaces lose much. The (fold) score of :meth:`Backend.merge_scores` is ~0 for such pieces
+    (they agree along their shared embedding), so the search ranks them by this one as well
+    (``SearchConfig.likelihood_merges``). The ridge (the mean noise variance) keeps a component of
+    fewer than D points from scoring as a perfect fit. A ranking only: F decides.
+
+    Args:
+      x: (N, D) data; resp: (N, K) responsibilities; ridge: a scalar variance.
+
+    Returns:
+      (K, K) symmetric, the diagonal ``-inf``; pairs with an empty side ``-inf``.
+    """
+    x = x - jnp.mean(x, axis=0)  # centred, so that E[x x^T] - m m^T keeps its digits
+    n_k = jnp.sum(resp, axis=0)  # (K,)
+    safe = jnp.maximum(n_k, 1e-12)
+    mean = (resp.T @ x) / safe[:, None]  # (K, D)
+    second = jnp.einsum("nk,ni,nj->kij", resp, x, x) / safe[:, None, None]
+    cov = second - mean[:, :, None] * mean[:, None, :]
+    eye = jnp.eye(x.shape[1], dtype=x.dtype)
+
+    def ell(n, c):
+        return -0.5 * n * (jnp.linalg.slogdet(c + ridge * eye)[1] + x.shape[1])
+
+    n_ac = n_k[:, None] + n_k[None]
+    w_a = n_k[:, None] / jnp.maximum(n_ac, 1e-12)
+    diff = mean[:, None] - mean[None]  # (K, K, D)
+    pooled = (w_a[..., None, None] * cov[:, None] + (1 - w_a)[..., None, None] * cov[None]
+              + (w_a * (1 - w_a))[..., None, None] * diff[..., :, None] * diff[..., None, :])  # fmt: skip
+    own = ell(n_k, cov)
+    ratio = ell(n_ac, pooled) - own[:, None] - own[None]
+    usable = (n_k[:, None] > 0) & (n_k[None] > 0) & ~jnp.eye(len(n_k), dtype=bool)
+    return jnp.where(usable, ratio, -jnp.inf)
 
 
 def choose_parent(key: Array, scores: np.ndarray, candidates: np.ndarray, omega: float) -> int:

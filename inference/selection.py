@@ -36,6 +36,7 @@ from gcmfa.inference.backends import ARDReport, Backend, Fit, active_dimensions
 from gcmfa.inference.proposals import (
     choose_parent,
     merge_components,
+    merge_likelihood_ratios,
     prune_components,
     split_component,
 )
@@ -82,6 +83,11 @@ class SearchConfig:
         pairs of the backend's ``merge_scores``, and merge plus split for the top pair
         (:meth:`_Search.merge_pass`); accepted iff F rose, then the split search resumes. 0 is
         Beal's (no merges); merges undo the folds greedy splits leave (SMEM, Ueda et al. 2000).
+      likelihood_merges: when those raised no F, try merging the ``likelihood_merges`` pairs
+        one pooled Gaussian explains best
+        (:func:`~gcmfa.inference.proposals.merge_likelihood_ratios`), again after every accepted
+        one, until none raises F. 0: none. Greedy splits from S = 1 leave flat pieces of one
+        component, which the fold score ranks last.
     """
 
     omega: float = 1.0
@@ -95,11 +101,13 @@ class SearchConfig:
     split_axes: int = 0
     search_after_pruning: bool = True
     merge_tries: int = 0
+    likelihood_merges: int = 0
 
     def __post_init__(self):
         if self.latent_source not in ("current", "initial"):
             raise ValueError("latent_source must be 'current' or 'initial'")
-        for name in ("max_failures", "tries_per_parent", "split_axes", "merge_tries"):
+        for name in ("max_failures", "tries_per_parent", "split_axes", "merge_tries",
+                     "likelihood_merges"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -111,13 +119,16 @@ class SearchConfig:
 BEAL_SEARCH = SearchConfig()
 """Beal's VBMFA search: random split directions, one try per parent, no merges."""
 
-VBGCMFA_SEARCH = SearchConfig(split_axes=2, merge_tries=3, tries_per_parent=3, latent_source="initial")
+VBGCMFA_SEARCH = SearchConfig(
+    split_axes=2, merge_tries=3, tries_per_parent=3, latent_source="initial", likelihood_merges=3
+)
 """The VBGCMFA's default search: Beal's with principal-axis splits (three tries per parent and
 pass, so that both axes are tried before a random direction), proposals started from the initial
-latent coordinates, and merges. Principal axes and merges were chosen by F and the S-curve
-reconstruction (Roweis seeds 0, 2, 4 and the Table 6 mocap actions); the three tries and the
-initial latents on the development half of the selection panel (``bench/selection_panel.py
---half dev``; ``docs/decisions.md``, "Model search")."""
+latent coordinates, and merges (the fold score's, then the pooled-Gaussian ranking's). Principal
+axes and fold merges were chosen by F and the S-curve reconstruction (Roweis seeds 0, 2, 4 and
+the Table 6 mocap actions); the three tries, the initial latents and the likelihood merges on
+the development half of the selection panel (``bench/selection_panel.py --half dev``;
+``docs/decisions.md``, "One set of defaults")."""
 
 TABLE6_SEARCH = SearchConfig(split_axes=2, merge_tries=3)
 """The search the Table 6 models were fitted and their capacities chosen with (the VBGCMFA's
@@ -334,6 +345,46 @@ class _Search:
         return fit, key
 
     # -- merges ------------------------------------------------------------------------------------
+    def merge(self, fit: Fit, keep: int, drop: int) -> tuple[Fit, int]:
+        """Re-converge the merge of slot ``drop`` into ``keep``; ``(fit, deaths)``."""
+        active = self.backend.active(fit).copy()
+        active[drop] = False
+        merged, deaths, _ = self.refit(fit, merge_components(self.backend.resp(fit), keep, drop),
+                                       active)  # fmt: skip
+        self.merges_tried += 1
+        return merged, deaths
+
+    def likelihood_merge_pass(self, fit: Fit) -> tuple[Fit, int]:
+        """Step 5a: merge the pairs one Gaussian explains best while F rises
+        (``SearchConfig.likelihood_merges`` tries per round). Returns ``(fit, merges accepted)``."""
+        b, tries, accepted_total = self.backend, self.config.likelihood_merges, 0
+        for _ in range(b.config.num_components):
+            active = b.active(fit)
+            if tries == 0 or active.sum() < 2:
+                break
+            ridge = b.ard(fit).noise_level
+            ratio = np.asarray(merge_likelihood_ratios(b.x, b.resp(fit), ridge), np.float64)
+            ratio = np.where(np.triu(np.outer(active, active), 1), ratio, -np.inf)
+            order = np.argsort(-ratio, axis=None)[: min(tries, int(np.isfinite(ratio).sum()))]
+            mass = np.asarray(jnp.sum(b.resp(fit), axis=0))
+            for flat in order:
+                a, c = (int(v) for v in np.unravel_index(flat, ratio.shape))
+                keep, drop = (a, c) if mass[a] >= mass[c] else (c, a)
+                t0 = time.perf_counter()
+                merged, deaths = self.merge(fit, keep, drop)
+                ok = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
+                note = f"gaussian ratio={ratio[a, c]:.4g}" + (f"; {deaths} death(s)" if deaths else "")
+                self.record("merge", before=fit.elbo, after=merged, accepted=ok, t0=t0,
+                            parent=keep, child=drop, note=note, latent_dim=self.num_dims(fit),
+                            num_components=(b.active(merged) if ok else active).sum())  # fmt: skip
+                if ok:
+                    fit, accepted_total = merged, accepted_total + 1
+                    self.merges_accepted += 1
+                    break
+            else:
+                break  # no pair of this round raised F
+        return fit, accepted_total
+
     def merge_pass(self, fit: Fit) -> tuple[Fit, bool]:
         """Step 5a: try the ``merge_tries`` highest-scoring pairs of ``merge_scores`` in order; keep
         the first proposal that raises F. Returns ``(fit, accepted)``.
@@ -344,7 +395,8 @@ class _Search:
         their first two principal axes into the freed slot, and the candidate with the highest F
         is kept if it beats the current F (only that one is recorded). The best, not the first:
         on Roweis' S-curve the first candidate to raise F did so with a new fold
-        (``docs/decisions.md``, "Model search").
+        (``docs/decisions.md``, "Model search"). If none of these raised F, the likelihood
+        merges (:meth:`likelihood_merge_pass`).
         """
         b, tries = self.backend, self.config.merge_tries
         scores = np.array(b.merge_scores(fit), dtype=np.float64)
@@ -362,16 +414,12 @@ class _Search:
             a, c = np.unravel_index(flat, scores.shape)
             keep, drop = (int(a), int(c)) if mass[a] >= mass[c] else (int(c), int(a))
             t0 = time.perf_counter()
-            merged_active = active.copy()
-            merged_active[drop] = False
-            merged, deaths, _ = self.refit(
-                fit, merge_components(b.resp(fit), keep, drop), merged_active
-            )
-            self.merges_tried += 1
+            merged, deaths = self.merge(fit, keep, drop)
             accepted = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
             note = f"score={scores[a, c]:.4g}" + (f"; {deaths} death(s)" if deaths else "")
             record("merge", keep, drop, merged, accepted, t0, note)
             if accepted:
+                self.merges_accepted += 1
                 return merged, True
             if pair > 0 or not np.isfinite(merged.elbo):
                 continue  # split-and-merge only for the highest-scoring pair
@@ -402,8 +450,10 @@ class _Search:
                     f"axis {axis}, the best of {fitted}" + (f"; {deaths} death(s)" if deaths else "")
                 )
                 record("split-merge", parent, child, cand, True, t0, note)
+                self.merges_accepted += 1
                 return cand, True
-        return fit, False
+        fit, pooled = self.likelihood_merge_pass(fit)
+        return fit, pooled > 0
 
     # -- ARD ---------------------------------------------------------------------------------------
     def ard_prune(self, fit: Fit) -> tuple[Fit, np.ndarray, ARDReport, bool]:
@@ -474,10 +524,9 @@ def select_structure(
     for _phase in range(d_cap + 1):
         for _round in range(k_cap + 1):  # each accepted merge frees a slot; F rises strictly
             fit, key = search.split_pass(fit, key)
-            if not (config.select_components and config.merge_tries > 0):
+            if not (config.select_components and config.merge_tries + config.likelihood_merges):
                 break
             fit, merged = search.merge_pass(fit)
-            search.merges_accepted += int(merged)
             if not merged:
                 break
         fit, dims, rule, changed = search.ard_prune(fit)

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gcmfa.inference.backends import Fit, GCMFABackend, VBMFABackend
-from gcmfa.inference.proposals import merge_components
+from gcmfa.inference.proposals import merge_components, merge_likelihood_ratios
 from gcmfa.inference.selection import BEAL_SEARCH, _Search
 from gcmfa.models.types import GCMFAConfig
 
@@ -179,3 +179,57 @@ def test_split_and_merge_keeps_the_best_candidate():
     labels = np.asarray(be.resp(new)).argmax(1)
     assert all(len(set(labels[be.cluster == c])) == 1 for c in range(3))
     assert len(set(labels)) == 3
+
+
+def _gaussian_ell(x, w, ridge):
+    """The maximised log-likelihood of one Gaussian fitted to the weighted points (the oracle)."""
+    n = w.sum()
+    mean = (w[:, None] * x).sum(0) / n
+    cov = ((w[:, None] * (x - mean)).T @ (x - mean)) / n
+    return -0.5 * n * (np.linalg.slogdet(cov + ridge * np.eye(x.shape[1]))[1] + x.shape[1])
+
+
+def test_merge_likelihood_ratios_equal_direct_gaussian_fits():
+    # Pooled moments (the proposal's formula) against a Gaussian fitted to the union directly.
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((80, 4)) @ rng.standard_normal((4, 4)) + 5.0  # off-centre
+    resp = np.c_[rng.dirichlet(np.ones(3), 80), np.zeros(80)]
+    ratio = np.asarray(merge_likelihood_ratios(jnp.asarray(x), jnp.asarray(resp), 0.01))
+    for a in range(3):
+        for c in range(3):
+            if a == c:
+                assert ratio[a, c] == -np.inf
+                continue
+            want = (_gaussian_ell(x, resp[:, a] + resp[:, c], 0.01)
+                    - _gaussian_ell(x, resp[:, a], 0.01) - _gaussian_ell(x, resp[:, c], 0.01))  # fmt: skip
+            np.testing.assert_allclose(ratio[a, c], want, rtol=1e-9)
+    assert np.all(ratio[3] == -np.inf) and np.all(ratio[:, 3] == -np.inf)  # an empty slot
+
+
+def test_likelihood_merges_rejoin_pieces_the_fold_score_ranks_last():
+    # Plane A cut in two halves laid side by side in g (a consistent embedding), plane B apart.
+    # The pooled-Gaussian ranking tries A's halves first; the merge raises F and is kept; the
+    # next round's best pair (A with B) lowers F and stops the pass.
+    x, uv, plane = _planes()
+    half = (uv[:, 0] > 0.5).astype(int)
+    labels = np.where(plane == 0, half, 2)
+    latent = jnp.asarray(np.where(plane[:, None] == 0, uv - 0.5, uv + 1.0))
+    backend = GCMFABackend(
+        x, GCMFAConfig(4, 2, 3), dtype=jnp.float64, max_iter=200, tol=1e-7, noise="isotropic"
+    )
+    resp = jnp.concatenate([_hard(labels, 3), jnp.zeros((len(x), 1))], axis=1)
+    fit = backend.fit(resp, latent, None, jnp.array([True, True, True, False]), None)
+    ratio = np.asarray(merge_likelihood_ratios(backend.x, backend.resp(fit), 1e-4))
+    assert ratio[0, 1] > max(ratio[0, 2], ratio[1, 2])
+    config = replace(BEAL_SEARCH, likelihood_merges=1)
+    search = _Search(backend, config, latent, None)
+    merged, accepted = search.merge_pass(fit)
+    assert accepted and backend.active(merged).sum() == 2
+    first, second = search.history
+    assert first.proposal == "merge" and first.accepted and {first.parent, first.child} == {0, 1}
+    assert first.elbo_after > first.elbo_before and "gaussian ratio" in first.note
+    assert second.proposal == "merge" and not second.accepted
+    assert search.merges_tried == 2 and search.merges_accepted == 1
+    # every point of plane A in one component, plane B in the other
+    hard = np.asarray(backend.resp(merged)).argmax(1)
+    assert len(set(hard[plane == 0])) == 1 and len(set(hard[plane == 1])) == 1
