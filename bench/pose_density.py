@@ -29,7 +29,7 @@ from sklearn.mixture import GaussianMixture
 from gcmfa.atomic import atomic_file
 from gcmfa.experiments.provenance import load_now, provenance
 from gcmfa.inference.fit import FitOptions, fit_vbgcmfa
-from gcmfa.inference.mappings import component_posterior, log_density
+from gcmfa.inference.mappings import component_posterior, log_density, with_measurement_noise
 from gcmfa.tracking.mocap.datasets import data_root, load_action
 from gcmfa.tracking.mocap.poses import load_file
 from gcmfa.tracking.mocap.skeleton import POSE_LAYOUT
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         return float(np.mean(np.asarray(log_density(params, jnp.asarray(x, jnp.float32)))))
 
     def with_floor(sd):  # the fitted density convolved with N(0, sd^2 I): a diagnostic only
-        floored = params._replace(noise_variances=params.noise_variances + sd**2)
+        floored = with_measurement_noise(params, sd)
         return {k: float(np.mean(np.asarray(log_density(floored, jnp.asarray(x, jnp.float32)))))
                 for k, x in (("test", test), ("other", other))}  # fmt: skip
 

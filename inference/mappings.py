@@ -215,6 +215,19 @@ def log_density(params: GCMFAParams, x: Array) -> Array:
     return jax.scipy.special.logsumexp(logits, axis=-1)
 
 
+def with_measurement_noise(params: GCMFAParams, sd) -> GCMFAParams:
+    """The model of $x + \\epsilon$, $\\epsilon \\sim N(0, \\text{sd}^2 I)$: $\\Psi + \\text{sd}^2 I$.
+
+    A fitted GCMFA puts $E[\\Psi_{ii}]$ at its prior's floor on coordinates whose training variance
+    the loadings explain completely (the Heywood case of factor analysis; on the walk poses the
+    rotations a two-link source rig copies over two links, ``bench/pose_density.py``), and any
+    pose that moves there is then ruled out. Convolving the density with the precision of the
+    pose measurement (mocap, rig conversion) is exact for poses observed through that noise and
+    leaves the fit as it was. sd: a scalar or (D,) standard deviation, in the data's units.
+    """
+    return params._replace(noise_variances=params.noise_variances + jnp.square(sd))
+
+
 @jax.jit
 def component_posterior(params: GCMFAParams, x: Array) -> Array:
     """Return the exact $p(s \\mid x)$ of Eq. 6, (..., S): the soft assignment of each point."""

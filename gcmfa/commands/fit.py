@@ -79,8 +79,8 @@ def add_parser(subparsers) -> None:
         type=int,
         default=None,
         metavar="M",
-        help="merge proposals when the split search stops (default: 3 for vbgcmfa, 0 for "
-        "post-coordination, Beal's search; 0 turns them off)",
+        help="merge proposals per ranking (fold score, pooled Gaussian) when the split search "
+        "stops (default: 3 for vbgcmfa, 0 for post-coordination, Beal's search; 0 turns them off)",
     )
     p.add_argument("--max-iter", type=int, default=500, help="CAVI sweeps per re-convergence")
     p.add_argument("--tol", type=float, default=1e-6, help="relative change of F to stop")
@@ -149,7 +149,8 @@ def fit_options(args, method) -> FitOptions:
         raise InputError(f"--method {method.name}: --restarts is not supported (one run per fit)")
     search = None
     if args.merge_tries is not None:  # otherwise the method's own search
-        search = dataclasses.replace(method.search, merge_tries=args.merge_tries)
+        m = args.merge_tries  # both rankings: the fold score's and the pooled Gaussian's
+        search = dataclasses.replace(method.search, merge_tries=m, likelihood_merges=m)
     return FitOptions(
         max_components=args.max_components,
         max_latent_dim=args.max_latent_dim,

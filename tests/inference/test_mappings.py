@@ -13,6 +13,7 @@ from gcmfa.inference.mappings import (
     latent_to_data,
     log_density,
     reconstruct,
+    with_measurement_noise,
 )
 from gcmfa.models.synthetic import random_params, sample_gcmfa
 from gcmfa.models.types import GCMFAConfig, GCMFAParams
@@ -97,6 +98,26 @@ def test_log_density_is_the_dense_gaussian_mixture(model):
         resp = np.exp(logw - expected[:, None])
         np.testing.assert_allclose(np.asarray(component_posterior(jq, jnp.asarray(x[:9]))), resp,
                                    atol=1e-10)  # fmt: skip
+
+
+def test_measurement_noise_is_the_density_of_the_noisy_points(model):
+    """log p(x + eps) with eps ~ N(0, sd^2 I) is the dense mixture with sd^2 added to every
+    component covariance; the fitted parameters are left as they were."""
+    params, x, _, _ = model
+    p = _np(params)
+    sd = np.array([0.3, 0.1, 0.0, 0.2, 0.05])
+    logw = np.stack([
+        np.log(p.weights[s]) + multivariate_normal.logpdf(
+            x[:9], p.means[s], p.loadings[s] @ np.diag(p.latent_variances[s]) @ p.loadings[s].T
+            + np.diag(p.noise_variances + sd**2))
+        for s in range(3)
+    ], axis=1)  # fmt: skip
+    noisy = with_measurement_noise(params, jnp.asarray(sd))
+    np.testing.assert_allclose(np.asarray(log_density(noisy, jnp.asarray(x[:9]))),
+                               np.logaddexp.reduce(logw, axis=1), rtol=1e-10)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(params.noise_variances), p.noise_variances)
+    same = with_measurement_noise(params, 0.0)
+    np.testing.assert_array_equal(np.asarray(same.noise_variances), p.noise_variances)
 
 
 def test_variational_fixed_point_and_agreement(model):
