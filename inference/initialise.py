@@ -16,9 +16,11 @@ model-selection splits): :func:`initialisations` yields one :class:`Initialisati
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
+from scipy.sparse import SparseEfficiencyWarning
 from sklearn.cluster import KMeans
 from sklearn.manifold import LocallyLinearEmbedding
 
@@ -95,7 +97,11 @@ def isomap_coordinates(x: np.ndarray, latent_dim: int, *, n_neighbors: int = 10)
     k = min(n_neighbors, x.shape[0] - 1)
     if k <= latent_dim:
         raise InputError(f"Isomap needs more than {latent_dim + 1} data points, got {x.shape[0]}")
-    z = Isomap(n_neighbors=k, n_components=min(latent_dim, x.shape[0] - 1)).fit_transform(x)
+    with warnings.catch_warnings():
+        # scikit-learn's completion of a disconnected neighbour graph edits a CSR matrix in place;
+        # scipy warns once per edit (hundreds of lines on clustered data), about its speed only
+        warnings.simplefilter("ignore", SparseEfficiencyWarning)
+        z = Isomap(n_neighbors=k, n_components=min(latent_dim, x.shape[0] - 1)).fit_transform(x)
     z = z - z.mean(axis=0)
     scale = z[:, 0].std()
     return z / (scale if scale > 0 else 1.0)
