@@ -70,13 +70,12 @@ def main(argv=None) -> int:
     params = fo.fitted.params
     psi = np.asarray(params.noise_variances, np.float64)
 
-    def mean_ll(x):
-        return float(np.mean(np.asarray(log_density(params, jnp.asarray(x, jnp.float32)))))
+    def mean_ll(p, x):
+        return float(np.mean(np.asarray(log_density(p, jnp.asarray(x, jnp.float32)))))
 
     def with_floor(sd):  # the fitted density convolved with N(0, sd^2 I): a diagnostic only
         floored = with_measurement_noise(params, sd)
-        return {k: float(np.mean(np.asarray(log_density(floored, jnp.asarray(x, jnp.float32)))))
-                for k, x in (("test", test), ("other", other))}  # fmt: skip
+        return {"test": mean_ll(floored, test), "other": mean_ll(floored, other)}
 
     gmm = GaussianMixture(8, covariance_type="full", random_state=0).fit(train)
     terms = residual_terms(params, other).mean(0)
@@ -91,7 +90,7 @@ def main(argv=None) -> int:
         "fit": {"num_components": int(params.num_components), "latent_dim": int(params.latent_dim),
                 "seconds": seconds},
         "loglik_per_frame": {
-            "vbgcmfa": {"test": mean_ll(test), "other": mean_ll(other)},
+            "vbgcmfa": {"test": mean_ll(params, test), "other": mean_ll(params, other)},
             "gmm8_full": {"test": float(gmm.score(test)), "other": float(gmm.score(other))},
         },
         "other_residual_terms": [

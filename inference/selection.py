@@ -345,44 +345,47 @@ class _Search:
         return fit, key
 
     # -- merges ------------------------------------------------------------------------------------
-    def merge(self, fit: Fit, keep: int, drop: int) -> tuple[Fit, int]:
-        """Re-converge the merge of slot ``drop`` into ``keep``; ``(fit, deaths)``."""
-        active = self.backend.active(fit).copy()
-        active[drop] = False
-        merged, deaths, _ = self.refit(fit, merge_components(self.backend.resp(fit), keep, drop),
-                                       active)  # fmt: skip
+    def merge(self, fit: Fit, a: int, c: int, label: str) -> tuple[Fit, bool]:
+        """Merge slots ``a`` and ``c`` (the lighter into the heavier), re-converge, record the
+        proposal (``label`` opens its note) and accept iff F rose: ``(candidate, accepted)``."""
+        b = self.backend
+        active = b.active(fit)
+        mass = np.asarray(jnp.sum(b.resp(fit), axis=0))
+        keep, drop = (a, c) if mass[a] >= mass[c] else (c, a)
+        t0 = time.perf_counter()
+        merged_active = active.copy()
+        merged_active[drop] = False
+        merged, deaths, _ = self.refit(fit, merge_components(b.resp(fit), keep, drop),
+                                       merged_active)  # fmt: skip
         self.merges_tried += 1
-        return merged, deaths
+        accepted = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
+        self.merges_accepted += int(accepted)
+        note = label + (f"; {deaths} death(s)" if deaths else "")
+        self.record("merge", before=fit.elbo, after=merged, accepted=accepted, t0=t0,
+                    parent=keep, child=drop, note=note, latent_dim=self.num_dims(fit),
+                    num_components=(b.active(merged) if accepted else active).sum())  # fmt: skip
+        return merged, accepted
 
     def likelihood_merge_pass(self, fit: Fit) -> tuple[Fit, int]:
         """Step 5a: merge the pairs one Gaussian explains best while F rises
         (``SearchConfig.likelihood_merges`` tries per round). Returns ``(fit, merges accepted)``."""
         b, tries, accepted_total = self.backend, self.config.likelihood_merges, 0
+        if tries == 0:
+            return fit, 0
         for _ in range(b.config.num_components):
             active = b.active(fit)
-            if tries == 0 or active.sum() < 2:
-                break
-            ridge = b.ard(fit).noise_level
-            ratio = np.asarray(merge_likelihood_ratios(b.x, b.resp(fit), ridge), np.float64)
+            ratio = np.asarray(merge_likelihood_ratios(b.x, b.resp(fit), b.ard(fit).noise_level),
+                               np.float64)  # fmt: skip
             ratio = np.where(np.triu(np.outer(active, active), 1), ratio, -np.inf)
             order = np.argsort(-ratio, axis=None)[: min(tries, int(np.isfinite(ratio).sum()))]
-            mass = np.asarray(jnp.sum(b.resp(fit), axis=0))
             for flat in order:
                 a, c = (int(v) for v in np.unravel_index(flat, ratio.shape))
-                keep, drop = (a, c) if mass[a] >= mass[c] else (c, a)
-                t0 = time.perf_counter()
-                merged, deaths = self.merge(fit, keep, drop)
-                ok = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
-                note = f"gaussian ratio={ratio[a, c]:.4g}" + (f"; {deaths} death(s)" if deaths else "")
-                self.record("merge", before=fit.elbo, after=merged, accepted=ok, t0=t0,
-                            parent=keep, child=drop, note=note, latent_dim=self.num_dims(fit),
-                            num_components=(b.active(merged) if ok else active).sum())  # fmt: skip
-                if ok:
+                merged, accepted = self.merge(fit, a, c, f"gaussian ratio={ratio[a, c]:.4g}")
+                if accepted:
                     fit, accepted_total = merged, accepted_total + 1
-                    self.merges_accepted += 1
                     break
             else:
-                break  # no pair of this round raised F
+                break  # no pair of this round raised F (or no pair left)
         return fit, accepted_total
 
     def merge_pass(self, fit: Fit) -> tuple[Fit, bool]:
@@ -401,25 +404,13 @@ class _Search:
         b, tries = self.backend, self.config.merge_tries
         scores = np.array(b.merge_scores(fit), dtype=np.float64)
         active = b.active(fit)
-        mass = np.asarray(jnp.sum(b.resp(fit), axis=0))
         upper = np.triu(np.outer(active, active), 1) & (scores > 0)
         order = np.argsort(-np.where(upper, scores, -np.inf), axis=None)[: int(upper.sum())]
 
-        def record(kind, keep, child, cand, accepted, t0, note):
-            self.record(kind, before=fit.elbo, after=cand, accepted=accepted, t0=t0,
-                        parent=keep, child=child, note=note, latent_dim=self.num_dims(fit),
-                        num_components=(b.active(cand) if accepted else active).sum())  # fmt: skip
-
         for pair, flat in enumerate(order[:tries]):
-            a, c = np.unravel_index(flat, scores.shape)
-            keep, drop = (int(a), int(c)) if mass[a] >= mass[c] else (int(c), int(a))
-            t0 = time.perf_counter()
-            merged, deaths = self.merge(fit, keep, drop)
-            accepted = bool(np.isfinite(merged.elbo) and merged.elbo > fit.elbo)
-            note = f"score={scores[a, c]:.4g}" + (f"; {deaths} death(s)" if deaths else "")
-            record("merge", keep, drop, merged, accepted, t0, note)
+            a, c = (int(v) for v in np.unravel_index(flat, scores.shape))
+            merged, accepted = self.merge(fit, a, c, f"score={scores[a, c]:.4g}")
             if accepted:
-                self.merges_accepted += 1
                 return merged, True
             if pair > 0 or not np.isfinite(merged.elbo):
                 continue  # split-and-merge only for the highest-scoring pair
@@ -445,11 +436,14 @@ class _Search:
             self.merges_tried += fitted
             if best is not None:
                 cand, parent, axis, deaths, t0 = best
+                keep, drop = self.history[-1].parent, self.history[-1].child  # merge()'s record
                 note = (
                     f"merged {keep}+{drop} (score={scores[a, c]:.4g}), split {parent} along "
                     f"axis {axis}, the best of {fitted}" + (f"; {deaths} death(s)" if deaths else "")
                 )
-                record("split-merge", parent, child, cand, True, t0, note)
+                self.record("split-merge", before=fit.elbo, after=cand, accepted=True, t0=t0,
+                            parent=parent, child=child, note=note, latent_dim=self.num_dims(fit),
+                            num_components=b.active(cand).sum())  # fmt: skip
                 self.merges_accepted += 1
                 return cand, True
         fit, pooled = self.likelihood_merge_pass(fit)
