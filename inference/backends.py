@@ -37,12 +37,17 @@ import numpy as np
 from jax import Array
 
 from gcmfa.inference import vbmfa
-from gcmfa.inference.cavi import NOISE_MODELS
 from gcmfa.inference.cavi_driver import ConvergenceWarning, fit_cavi, init_state
 from gcmfa.inference.elbo import component_shares
 from gcmfa.inference.mappings import latent_responsibilities
 from gcmfa.inference.posterior import expected_precision, posterior_means
-from gcmfa.models.priors import GCMFAPrior, default_prior
+from gcmfa.models.priors import (
+    NOISE_STRUCTURES,
+    GCMFAPrior,
+    default_prior,
+    noise_structure,
+    with_noise_structure,
+)
 from gcmfa.models.types import GCMFAConfig
 
 __all__ = [
@@ -142,35 +147,29 @@ class _Data:
         dtype=None,
         max_iter: int = 500,
         tol: float = 1e-6,
-        noise: str = "diagonal",
+        noise: str | None = None,
     ):
-        if noise not in NOISE_MODELS:
-            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
-        self.noise = noise
+        if noise is not None and noise not in NOISE_STRUCTURES:
+            raise ValueError(f"noise must be one of {NOISE_STRUCTURES}, got {noise!r}")
         self.dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
         self.x = jnp.asarray(x, self.dtype)
         self.config = config
         if prior is None:
             prior = default_prior(x, config.latent_dim, dtype=self.dtype)
-        prior = self._adapt_prior(prior)
+        if noise is not None:
+            prior = with_noise_structure(prior, noise)
+        self.noise = noise_structure(prior.noise_precision)
         self.prior = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), prior)
         self.max_iter, self.tol = max_iter, tol
-
-    def _adapt_prior(self, prior: GCMFAPrior) -> GCMFAPrior:
-        return prior
 
 
 class GCMFABackend(_Data):
     """The VBGCMFA, fitted by CAVI (:mod:`gcmfa.inference.cavi`).
 
-    ``noise="diagonal"`` (the paper's shared diagonal $\\Psi$, with the prior's noise factor) or
-    ``"isotropic"`` ($\\Psi = \\sigma^2 I$, an ML-II point estimate,
-    :func:`gcmfa.inference.cavi.update_isotropic_noise`).
+    ``noise`` recasts the prior's noise structure (:func:`gcmfa.models.priors.with_noise_structure`:
+    ``"diagonal"`` the paper's shared $\\Psi$, ``"isotropic"`` $\\sigma^2 I$, ``"component"`` one
+    $\\Psi_s$ per component); ``None`` keeps the prior's own.
     """
-
-    def _adapt_prior(self, prior: GCMFAPrior) -> GCMFAPrior:
-        # Psi = sigma^2 I is an ML-II point estimate (update_isotropic_noise), not a VB factor.
-        return prior._replace(noise_precision=None) if self.noise == "isotropic" else prior
 
     def fit(self, resp, latent_mean=None, latent_cov=None, active=None, active_dims=None) -> Fit:
         state = init_state(
@@ -194,7 +193,6 @@ class GCMFABackend(_Data):
                 max_iter=self.max_iter,
                 tol=self.tol,
                 dtype=self.dtype,
-                noise=self.noise,
                 progress=False,
             )
         return Fit(state, trace)
@@ -232,8 +230,9 @@ class GCMFABackend(_Data):
         dm = post.active_dims.astype(self.dtype)
         lam = post.loadings.mean[..., :-1] * dm
         sig = dm / expected_precision(post.latent_precision)
-        psi = 1.0 / expected_precision(post.noise_precision)
-        return jnp.einsum("sik,sk,sjk->sij", lam, sig, lam) + jnp.diag(psi)[None]
+        k, obs_dim = post.loadings.mean.shape[:2]
+        psi = jnp.broadcast_to(1.0 / expected_precision(post.noise_precision), (k, obs_dim))
+        return jnp.einsum("sik,sk,sjk->sij", lam, sig, lam) + jax.vmap(jnp.diag)(psi)
 
     def ard(self, fit: Fit) -> ARDReport:
         post = fit.state.posterior
@@ -280,6 +279,8 @@ class VBMFABackend(_Data):
 
     @cached_property
     def vconfig(self) -> vbmfa.VBMFAConfig:
+        if self.noise == "component":
+            raise ValueError("the VBMFA shares one Psi (diagonal or isotropic) across components")
         c = self.config
         return vbmfa.VBMFAConfig(
             c.num_components, c.latent_dim, c.obs_dim, isotropic_noise=self.noise == "isotropic"

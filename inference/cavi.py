@@ -32,11 +32,12 @@ Algorithm 3 for the coordination parts, here with every expectation over the par
 - ``update_loadings``: per row, $C_{si}^{-1} = \\mathrm{diag}(E[\\rho_s], \\beta^*_{\\mu,i}) + \\bar\\psi_i H_s$,
   $\\bar w_{si} = C_{si} ([0, \\beta^*_{\\mu,i}\\mu^*_i] + \\bar\\psi_i G_{si})$.
 - ``update_ard``: $a = a^* + D/2$, $b_{sj} = b^* + \\tfrac12 \\sum_i E[\\Lambda_{sij}^2]$.
-- ``update_noise``: with $R_i = \\sum_n x_{ni}^2 - 2\\sum_s \\bar w_{si}^T G_{si}
-  + \\sum_s \\mathrm{tr}(E[w_{si}w_{si}^T] H_s)$: $a = a^*_\\Psi + N/2$, $b = b^*_\\Psi + R_i/2$; or the
-  ML-II point estimate $\\psi_i = N / R_i$ when the prior on the noise is ``None``.
-- ``update_isotropic_noise`` (``noise="isotropic"``): $\\Psi = \\sigma^2 I$, the ML-II point
-  estimate $\\psi = ND / \\sum_i R_i$.
+- ``update_noise``: with $R_{si} = \\sum_n r_{ns} x_{ni}^2 - 2\\bar w_{si}^T G_{si}
+  + \\mathrm{tr}(E[w_{si}w_{si}^T] H_s)$ and $R_i = \\sum_s R_{si}$: $a = a^*_\\Psi + N/2$,
+  $b = b^*_\\Psi + R_i/2$; or the ML-II point estimate $\\psi_i = N / R_i$ when the prior on the
+  noise is ``None``. The other noise structures (declared by the prior,
+  :func:`gcmfa.models.priors.noise_structure`): one $\\psi$ with $a^* + ND/2$, $b^* + \\sum_i R_i/2$
+  (isotropic), or $\\psi_{si}$ with $a^*_i + N_s/2$, $b^*_i + R_{si}/2$ (per component).
 
 Corrections of and additions to the paper's Appendix (Algorithm 3 is the point-estimate EM of
 Verbeek 2006; with VB factors it changes as follows):
@@ -102,13 +103,13 @@ from gcmfa.inference.posterior import (
     QRowGaussian,
     expected_precision,
 )
-from gcmfa.models.priors import GCMFAPrior
+from gcmfa.models.priors import GCMFAPrior, noise_structure
 from gcmfa.models.types import GCMFAConfig
 
 __all__ = [  # fmt: skip
-    "NOISE_MODELS", "UPDATE_ORDER", "cavi_step", "e_step", "m_step", "update_ard",
-    "update_assignments", "update_centres", "update_isotropic_noise", "update_latent_precisions",
-    "update_latents", "update_loadings", "update_noise", "update_weights",
+    "UPDATE_ORDER", "cavi_step", "e_step", "m_step", "update_ard", "update_assignments",
+    "update_centres", "update_latent_precisions", "update_latents", "update_loadings",
+    "update_noise", "update_weights",
 ]
 
 
@@ -132,7 +133,7 @@ def update_latents(
     v = qgg + jax.vmap(jnp.diag)(mom.tau)  # (K, d, d)
     prec = jnp.einsum("ns,sjk->njk", r, v)
     lin_s = jnp.einsum("sjk,sk->sj", v, mom.kappa) - qg1  # (K, d)
-    y = jnp.einsum("ni,sij->nsj", data * mom.psi, mom.w[..., :-1])  # (N, K, d)
+    y = jnp.einsum("ni,sij->nsj", data, mom.w[..., :-1] * mom.psi[..., None])  # (N, K, d)
     lin = r @ lin_s + jnp.einsum("ns,nsj->nj", r, y)
     cov = masked_inverse(prec, mom.dim_mask)
     mean = jnp.einsum("njk,nk->nj", cov, lin)
@@ -220,7 +221,7 @@ def update_centres(
     v = qgg + jax.vmap(jnp.diag)(mom.tau)
     n = st.count
     prec = jnp.diag(pv.kappa_prec)[None] + n[:, None, None] * v
-    lam_psi_x = jnp.einsum("sij,i,si->sj", mom.w[..., :-1], mom.psi, st.data_sum)
+    lam_psi_x = jnp.einsum("sij,si,si->sj", mom.w[..., :-1], mom.psi, st.data_sum)
     lin = (
         (pv.kappa_prec * pv.kappa0)[None]
         + jnp.einsum("sjk,sk->sj", v, st.latent_sum)
@@ -259,7 +260,7 @@ def update_loadings(
         axis=-1,
     )
     prec = prior_prec[..., :, None] * jnp.eye(d1, dtype=prior_prec.dtype) + (
-        mom.psi[None, :, None, None] * h[:, None]
+        mom.psi[:, :, None, None] * h[:, None]
     )
     prior_lin = jnp.concatenate(
         [
@@ -268,7 +269,7 @@ def update_loadings(
         ],
         axis=-1,
     )
-    lin = (prior_lin + mom.psi[None, :, None] * g) * mom.aug_mask
+    lin = (prior_lin + mom.psi[:, :, None] * g) * mom.aug_mask
     cov = masked_inverse(prec, mom.aug_mask)
     mean = jnp.einsum("sijk,sik->sij", cov, lin)
     return posterior._replace(loadings=QRowGaussian(mean, cov))
@@ -288,9 +289,7 @@ def update_ard(
     pv = prior_vectors(prior, posterior)
     obs_dim = posterior.loadings.mean.shape[1]
     lam2 = jnp.sum(jnp.diagonal(mom.w_outer, axis1=-2, axis2=-1)[..., :-1], axis=1)  # (K, d)
-    return posterior._replace(
-        ard_precision=QGamma(pv.ard_a + 0.5 * obs_dim, pv.ard_b + 0.5 * lam2)
-    )
+    return posterior._replace(ard_precision=QGamma(pv.ard_a + 0.5 * obs_dim, pv.ard_b + 0.5 * lam2))
 
 
 @jax.jit
@@ -301,52 +300,54 @@ def update_noise(
     prior: GCMFAPrior,
     stats: SuffStats | None = None,
 ) -> Posterior:
-    """Update $q(\\psi_i)$ (Gamma), or the ML-II point estimate $\\psi_i = N/R_i$ (Beal: inferpsii).
+    """Update $q(\\psi)$ in the noise structure the prior declares (Beal: inferpsii).
 
-    $R_i = \\sum_{n,s} r_{ns} E[(x_{ni} - w_{si}^T h_{ns})^2]$, the expected squared residual
-    (Algorithm 3 line 11, normalised by N rather than per component: correction 5).
+    With $R_{si} = \\sum_n r_{ns} E[(x_{ni} - w_{si}^T h_{ns})^2]$ the expected squared residual of
+    coordinate i in component s (Algorithm 3 line 11, normalised by N rather than per component:
+    correction 5):
+
+    - shared diagonal $\\Psi$ (``GammaPrior``, the paper): $q(\\psi_i) = \\mathrm{Gamma}(a^*_i + N/2,
+      b^*_i + \\sum_s R_{si}/2)$, or the ML-II point estimate $\\psi_i = N / \\sum_s R_{si}$ when the
+      prior is ``None``;
+    - isotropic (``IsotropicGammaPrior``): $q(\\psi) = \\mathrm{Gamma}(a^* + ND/2, b^* + \\sum_{si}
+      R_{si}/2)$;
+    - per component (``ComponentGammaPrior``): $q(\\psi_{si}) = \\mathrm{Gamma}(a^*_i + N_s/2,
+      b^*_i + R_{si}/2)$ on active components (inactive ones keep the prior).
+
+    Each is the exact coordinate maximum of F: the noise precisions enter F only through
+    $\\tfrac12 \\sum_{n,s} r_{ns} \\sum_i (E[\\log\\psi_{si}] - E[\\psi_{si}] E[(x_{ni} - w_{si}^T h_{ns})^2])$
+    and their KL, and the Gamma is conjugate to that.
     """
     st = _stats(stats, local, data, posterior)
     mom = moments(posterior)
     pv = prior_vectors(prior, posterior)
     h, g = augmented_stats(st, mom.kappa, mom.kappa_cov)
-    act = posterior.active.astype(data.dtype)
-    cross = jnp.einsum("s,sij,sij->i", act, mom.w, g)
-    quad = jnp.einsum("s,sijk,sjk->i", act, mom.w_outer, h)
-    resid = st.data_sq - 2.0 * cross + quad
-    # R_i >= 0, but the three sums cancel: below eps * sum_n x_ni^2 it is rounding error. In
+    act = posterior.active
+    cross = jnp.einsum("sij,sij->si", mom.w, g)
+    quad = jnp.einsum("sijk,sjk->si", mom.w_outer, h)
+    resid = jnp.where(act[:, None], st.data_sq_comp - 2.0 * cross + quad, 0.0)  # R_si, (K, D)
+    # R >= 0, but the three sums cancel: below eps * sum_n x_ni^2 it is rounding error. In
     # float32 with exactly collinear columns (the Daz rig copies spine2's rotation onto chest's
     # and neck2's onto head's) it came out negative, so b < 0 and F NaN (walk, 2000 frames).
-    resid = jnp.maximum(resid, jnp.finfo(data.dtype).eps * st.data_sq)
+    eps = jnp.finfo(data.dtype).eps
+    structure = noise_structure(prior.noise_precision)
+    if structure == "component":
+        resid = jnp.maximum(resid, eps * st.data_sq_comp)
+        shape = jnp.where(act[:, None], pv.psi_a + 0.5 * st.count[:, None], pv.psi_a)
+        rate = jnp.where(act[:, None], pv.psi_b + 0.5 * resid, pv.psi_b)
+        return posterior._replace(noise_precision=QGamma(shape, rate))
+    resid = jnp.maximum(jnp.sum(resid, axis=0), eps * st.data_sq)  # R_i, (D,)
     num = jnp.sum(st.count)
+    if structure == "isotropic":
+        return posterior._replace(
+            noise_precision=QGamma(
+                pv.psi_a + 0.5 * num * resid.shape[0], pv.psi_b + 0.5 * jnp.sum(resid)
+            )
+        )
     if isinstance(posterior.noise_precision, QPoint):
         tiny = jnp.finfo(data.dtype).tiny
         return posterior._replace(noise_precision=QPoint(num / jnp.maximum(resid, tiny)))
-    return posterior._replace(
-        noise_precision=QGamma(pv.psi_a + 0.5 * num, pv.psi_b + 0.5 * resid)
-    )
-
-
-@jax.jit
-def update_isotropic_noise(
-    posterior: Posterior,
-    local: LocalPosterior,
-    data: Array,
-    prior: GCMFAPrior,
-    stats: SuffStats | None = None,
-) -> Posterior:
-    """The isotropic noise $\\Psi = \\sigma^2 I$ as an ML-II point estimate (``noise="isotropic"``).
-
-    With $R_i$ the expected squared residual of coordinate i (:func:`update_noise`), F contains
-    $\\sum_i [\\tfrac N2 \\log\\psi - \\tfrac\\psi2 R_i]$, maximised by $\\psi = ND / \\sum_i R_i$: the
-    harmonic mean of the per-coordinate ML-II precisions $N / R_i$ that :func:`update_noise`
-    returns. Requires ``prior.noise_precision is None`` (a point estimate; F has no noise KL).
-    """
-    if not isinstance(posterior.noise_precision, QPoint):
-        raise ValueError("isotropic noise is an ML-II point estimate: use prior.noise_precision=None")
-    psi = update_noise(posterior, local, data, prior, stats).noise_precision.value
-    iso = psi.shape[-1] / jnp.sum(1.0 / psi)
-    return posterior._replace(noise_precision=QPoint(jnp.full_like(psi, iso)))
+    return posterior._replace(noise_precision=QGamma(pv.psi_a + 0.5 * num, pv.psi_b + 0.5 * resid))
 
 
 # ----------------------------------------------------------------------------- sweeps
@@ -362,9 +363,6 @@ UPDATE_ORDER = (
     "noise",
 )
 """The order of the updates in one :func:`cavi_step` sweep."""
-
-NOISE_MODELS = ("diagonal", "isotropic")
-"""The shared noise: the paper's diagonal $\\Psi$ (its factor as the prior says), or $\\sigma^2 I$."""
 
 _GLOBAL_UPDATES = {
     "weights": update_weights,
@@ -389,22 +387,15 @@ def m_step(
     local: LocalPosterior,
     data: Array,
     prior: GCMFAPrior,
-    noise: str = "diagonal",
 ) -> Posterior:
     """Update the global factors in the order of :data:`UPDATE_ORDER` (statistics computed once).
 
-    Each update is its own jitted function; the composition is pure and jit-able. ``noise``
-    (:data:`NOISE_MODELS`) picks the last update: :func:`update_noise` or
-    :func:`update_isotropic_noise`.
+    Each update is its own jitted function; the composition is pure and jit-able. The noise
+    update is in the structure the prior declares (:func:`update_noise`).
     """
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
-    updates = dict(_GLOBAL_UPDATES)
-    if noise == "isotropic":
-        updates["noise"] = update_isotropic_noise
     stats = sufficient_statistics(local, data, posterior)
     for name in UPDATE_ORDER[2:]:
-        posterior = updates[name](posterior, local, data, prior, stats)
+        posterior = _GLOBAL_UPDATES[name](posterior, local, data, prior, stats)
     return posterior
 
 
@@ -413,7 +404,6 @@ def cavi_step(
     data: Array,
     prior: GCMFAPrior,
     config: GCMFAConfig,
-    noise: str = "diagonal",
 ) -> tuple[CAVIState, CAVIInfo]:
     """One CAVI sweep (E-step then M-step, :data:`UPDATE_ORDER`) and the bound after it.
 
@@ -428,11 +418,10 @@ def cavi_step(
       data: (N, D).
       prior: conjugate priors (cast to the data's dtype).
       config: capacity K = ``num_components``, d = ``latent_dim`` (used for a shape check).
-      noise: ``"diagonal"`` or ``"isotropic"`` (:func:`m_step`).
     """
     check_shapes(state.posterior, data, config)
     local = e_step(state.posterior, state.local, data, prior)
-    posterior = m_step(state.posterior, local, data, prior, noise)
+    posterior = m_step(state.posterior, local, data, prior)
     terms = elbo_terms(posterior, local, data, prior)
     f = terms.total()
     new = CAVIState(posterior, local, f, state.step + 1)

@@ -104,8 +104,9 @@ def init_state(
     var = jnp.maximum(jnp.var(x, axis=0), jnp.finfo(dtype).tiny)
     if prior.noise_precision is None:
         noise = QPoint(1.0 / var)
-    else:
+    else:  # E[psi] = 1 / var(x) in the noise structure's shape (mean variance if isotropic)
         shape = pv.psi_a + 0.5 * n
+        var = jnp.mean(var) if shape.ndim == 0 else var
         noise = QGamma(shape, shape * var)
     posterior = Posterior(
         weights=QDirichlet(pv.u),
@@ -159,8 +160,6 @@ def fit_cavi(
       max_iter: maximum number of sweeps.
       tol: convergence when $|F_t - F_{t-1}| \\le \\mathrm{tol} \\cdot |F_t|$.
       dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
-      noise: ``"diagonal"`` (the paper's $\\Psi$) or ``"isotropic"`` ($\\sigma^2 I$, an ML-II point
-        estimate: needs ``prior.noise_precision=None``; :func:`gcmfa.inference.cavi.m_step`).
       progress: show a tqdm bar on stderr.
 
     Returns:
@@ -189,7 +188,7 @@ def fit_cavi(
     converged = False
     with tqdm(total=max_iter, file=sys.stderr, disable=not progress, desc="CAVI") as bar:
         for _ in range(max_iter):
-            state, _info = cavi_step(state, x, prior, config, noise)
+            state, _info = cavi_step(state, x, prior, config)
             f = float(state.elbo)
             prev = trace[-1]
             trace.append(f)

@@ -84,8 +84,11 @@ def sample_posterior(key: Array, posterior: Posterior, num_draws: int) -> dict[s
     point_noise = isinstance(noise, QPoint)
     if point_noise:
         a_noise = b_noise = jnp.ones_like(jnp.asarray(noise.value))
-    else:
-        a_noise, b_noise = jnp.asarray(noise.shape), jnp.asarray(noise.rate)
+    else:  # per-component noise: the active components' factors
+        a_noise, b_noise = np.asarray(noise.shape), np.asarray(noise.rate)
+        if a_noise.ndim == 2:
+            a_noise, b_noise = a_noise[act], b_noise[act]
+        a_noise, b_noise = jnp.asarray(a_noise), jnp.asarray(b_noise)
     w_chol = jnp.asarray(_chol(w_cov), w_mean.dtype)
     c_chol = jnp.asarray(_chol(c_cov), c_mean.dtype)
     draws = _draw(
@@ -251,7 +254,7 @@ def to_inference_data(
 
     num_components = draws["weights"].shape[-1]
     latent_dim = draws["ard_precision"].shape[-1]
-    obs_dim = draws["noise_precision"].shape[-1]
+    obs_dim = draws["loadings"].shape[-2]
     coords = {
         "component": comp_coord if comp_coord is not None else np.arange(num_components),
         "latent_dim": dim_coord if dim_coord is not None else np.arange(latent_dim),
@@ -259,6 +262,10 @@ def to_inference_data(
     }
     posterior = {k: v[None] for k, v in draws.items()}
     dims = {k: GLOBAL_DIMS[k] for k in posterior}
+    # the noise structure: (D,) shared, () isotropic, (S, D) per component
+    dims["noise_precision"] = {1: ["obs_dim"], 0: [], 2: ["component", "obs_dim"]}[
+        draws["noise_precision"].ndim - 1
+    ]
     attrs = {"method": method, "num_draws": int(num_draws), "inference": "variational"}
 
     kwargs: dict[str, Any] = {}

@@ -208,7 +208,10 @@ def elbo_terms(
         kl_n = jnp.zeros((), data.dtype)
     else:
         q = posterior.noise_precision
-        kl_n = jnp.sum(kl_gamma(q.shape, q.rate, pv.psi_a, pv.psi_b))
+        kl_n = kl_gamma(q.shape, q.rate, pv.psi_a, pv.psi_b)
+        if kl_n.ndim == 2:  # one Psi_s per component: only the active ones are in the model
+            kl_n = jnp.where(act[:, None], kl_n, 0.0)
+        kl_n = jnp.sum(kl_n)
     return ELBOTerms(
         expected_loglik=expected_loglik,
         latent_loglik=latent_loglik,

@@ -29,7 +29,7 @@ from gcmfa.inference.posterior import (
     expected_log_weights,
     expected_precision,
 )
-from gcmfa.models.priors import GCMFAPrior
+from gcmfa.models.priors import GCMFAPrior, noise_shape
 
 LOG_2PI = 1.8378770664093453  # log(2 pi)
 
@@ -60,9 +60,10 @@ class Moments(NamedTuple):
     :param w: $E[w_{si}]$, (K, D, d+1), zero on inactive dimensions.
     :param w_cov: $\\mathrm{Cov}[w_{si}]$, (K, D, d+1, d+1), zero on inactive dimensions.
     :param w_outer: $E[w_{si} w_{si}^T]$, (K, D, d+1, d+1).
-    :param psi: $E[\\psi_i]$, (D,).
-    :param log_psi: $E[\\log\\psi_i]$, (D,).
-    :param q_mat: $Q_s = \\sum_i E[\\psi_i] E[w_{si} w_{si}^T]$, (K, d+1, d+1).
+    :param psi: $E[\\psi_{si}]$, (K, D): the noise precision of coordinate i in component s,
+        broadcast from the noise structure's shape (() isotropic, (D,) shared, (K, D) per component).
+    :param log_psi: $E[\\log\\psi_{si}]$, (K, D).
+    :param q_mat: $Q_s = \\sum_i E[\\psi_{si}] E[w_{si} w_{si}^T]$, (K, d+1, d+1).
     :param tau: $E[\\tau_{sj}]$ masked, (K, d).
     :param log_tau: $E[\\log\\tau_{sj}]$ masked, (K, d).
     :param kappa: $E[\\kappa_s]$ masked, (K, d).
@@ -93,9 +94,10 @@ def moments(posterior: Posterior) -> Moments:
     w = posterior.loadings.mean * am
     w_cov = posterior.loadings.cov * am[:, None] * am[None, :]
     w_outer = w_cov + w[..., :, None] * w[..., None, :]
-    psi = expected_precision(posterior.noise_precision)
-    log_psi = expected_log_precision(posterior.noise_precision)
-    q_mat = jnp.einsum("i,sijk->sjk", psi, w_outer)
+    kd = posterior.loadings.mean.shape[:2]  # (K, D)
+    psi = jnp.broadcast_to(expected_precision(posterior.noise_precision), kd)
+    log_psi = jnp.broadcast_to(expected_log_precision(posterior.noise_precision), kd)
+    q_mat = jnp.einsum("si,sijk->sjk", psi, w_outer)
     tau = expected_precision(posterior.latent_precision) * dm
     log_tau = expected_log_precision(posterior.latent_precision) * dm
     kappa = posterior.centres.mean * dm
@@ -137,7 +139,7 @@ def expected_log_terms(
     qgg, qg1, q11 = q[:, :-1, :-1], q[:, :-1, -1], q[:, -1, -1]
 
     # -2 sum_i psi_i x_ni wbar_si^T hbar_ns, hbar_ns = [m_n - kappa_s; 1]
-    a = jnp.einsum("ni,sij->nsj", x * mom.psi, mom.w)  # (N, K, d+1)
+    a = jnp.einsum("ni,sij->nsj", x, mom.w * mom.psi[..., None])  # (N, K, d+1)
     cross = (
         jnp.einsum("nsj,nj->ns", a[..., :-1], m)
         - jnp.einsum("nsj,sj->ns", a[..., :-1], kap)
@@ -153,8 +155,8 @@ def expected_log_terms(
         + 2.0 * (m @ qg1.T - jnp.sum(qg1 * kap, axis=-1)[None])
         + q11[None]
     )
-    energy = jnp.sum(x * x * mom.psi, axis=-1)[:, None] - 2.0 * cross + quad
-    loglik = 0.5 * (jnp.sum(mom.log_psi) - obs_dim * LOG_2PI) - 0.5 * energy
+    energy = (x * x) @ mom.psi.T - 2.0 * cross + quad
+    loglik = 0.5 * (jnp.sum(mom.log_psi, axis=-1)[None] - obs_dim * LOG_2PI) - 0.5 * energy
 
     # sum_j tau_sj E[(g_nj - kappa_sj)^2] over active j
     g2 = jnp.diagonal(c, axis1=-2, axis2=-1) + m * m  # (N, d)
@@ -176,8 +178,10 @@ class PriorVectors(NamedTuple):
     :param mu0, mu_prec: mean and precision of $\\mu_s$, (D,).
     :param kappa0, kappa_prec: mean and precision of $\\kappa_s$, (d,).
     :param tau_a, tau_b: Gamma shape and rate of the latent precisions $\\tau_{sj}$, (K, d).
-    :param psi_a, psi_b: Gamma shape and rate of the noise precisions $\\psi_i$, (D,); ``None`` when
-      the noise is an ML-II point estimate (``prior.noise_precision is None``).
+    :param psi_a, psi_b: Gamma shape and rate of the noise precisions, in the noise structure's
+      shape (:func:`gcmfa.models.priors.noise_shape`: () isotropic, (D,) shared, (K, D) per
+      component); ``None`` when the noise is an ML-II point estimate
+      (``prior.noise_precision is None``).
     """
 
     u: Array
@@ -202,6 +206,7 @@ def broadcast_prior(
         return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
 
     noise = prior.noise_precision
+    nshape = noise_shape(noise, num_components, obs_dim)
     return PriorVectors(
         u=b(prior.weights.concentration, (num_components,)),
         ard_a=b(prior.ard.shape, (num_components, latent_dim)),
@@ -212,8 +217,8 @@ def broadcast_prior(
         kappa_prec=b(prior.centres.precision, (latent_dim,)),
         tau_a=b(prior.latent_precision.shape, (num_components, latent_dim)),
         tau_b=b(prior.latent_precision.rate, (num_components, latent_dim)),
-        psi_a=None if noise is None else b(noise.shape, (obs_dim,)),
-        psi_b=None if noise is None else b(noise.rate, (obs_dim,)),
+        psi_a=None if noise is None else b(noise.shape, nshape),
+        psi_b=None if noise is None else b(noise.rate, nshape),
     )
 
 
@@ -235,6 +240,7 @@ class SuffStats(NamedTuple):
     :param data_sum: $X_s = \\sum_n r_{ns} x_n$, (K, D).
     :param data_latent: $\\sum_n r_{ns} x_n m_n^T$, (K, D, d).
     :param data_sq: $\\sum_n x_n \\circ x_n$, (D,).
+    :param data_sq_comp: $\\sum_n r_{ns}\\, x_n \\circ x_n$, (K, D) (per-component noise).
     """
 
     count: Array
@@ -243,6 +249,7 @@ class SuffStats(NamedTuple):
     data_sum: Array
     data_latent: Array
     data_sq: Array
+    data_sq_comp: Array
 
 
 @jax.jit
@@ -257,6 +264,7 @@ def sufficient_statistics(local: LocalPosterior, data: Array, posterior: Posteri
         data_sum=r.T @ data,
         data_latent=jnp.einsum("ns,ni,nj->sij", r, data, m),
         data_sq=jnp.sum(data * data, axis=0),
+        data_sq_comp=r.T @ (data * data),
     )
 
 

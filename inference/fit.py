@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -28,9 +26,15 @@ import numpy as np
 
 from gcmfa.inference.alignment import post_coordinate
 from gcmfa.inference.backends import GCMFABackend, VBMFABackend, active_dimensions
-from gcmfa.inference.cavi import NOISE_MODELS
+from gcmfa.inference.fit_options import (
+    NOISE_CHOICES,
+    FitMethod,
+    FitOptions,
+    FitOutput,
+    Progress,
+    SVIOptions,
+)
 from gcmfa.inference.guide_params import svi_params_to_posterior
-from gcmfa.inference.initialise import METHODS as INIT_METHODS
 from gcmfa.inference.initialise import initialise, kmeans_responsibilities
 from gcmfa.inference.io import FittedModel
 from gcmfa.inference.noise_share import noise_report
@@ -44,11 +48,17 @@ from gcmfa.inference.selection import (
     select_structure,
 )
 from gcmfa.inference.svi import cavi_start, fit_svi
-from gcmfa.models.priors import GCMFAPrior, default_prior
+from gcmfa.models.priors import (
+    GCMFAPrior,
+    default_prior,
+    noise_structure,
+    with_noise_structure,
+)
 from gcmfa.models.types import GCMFAConfig, GCMFAParams
 
 __all__ = [
     "FIT_METHODS",
+    "NOISE_CHOICES",
     "FitMethod",
     "FitOptions",
     "FitOutput",
@@ -60,114 +70,9 @@ __all__ = [
     "fit_summary",
     "fit_svi_method",
     "fit_vbgcmfa",
+    "fit_with_noise_choice",
     "register_fit_method",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class SVIOptions:
-    """Settings of the ``svi`` method: Adam steps, step size and the guide (only ``"meanfield"``,
-    CAVI's family, can be saved as a model)."""
-
-    num_steps: int = 2000
-    lr: float = 0.01
-    guide: str = "meanfield"
-
-
-@dataclasses.dataclass(frozen=True)
-class FitOptions:
-    """What every fit method takes (the ``gcmfa fit`` flags).
-
-    Attributes:
-      max_components, max_latent_dim: the capacity K and d_max of model selection.
-      components, latent_dim: a fixed S and d (both or neither; no model selection).
-      init: the latent initialisation, one of :data:`gcmfa.inference.initialise.METHODS`
-        (default Isomap: on the development half of the selection panel the paper's LLE left the
-        S-curves at 9.6x the noise floor (median) and collapsed separated clusters; Isomap 1.2x;
-        ``docs/decisions.md``, "Model search").
-      seed: seed of the initialisation's k-means / embedding and of the split draws.
-      restarts: repeat with seeds ``seed, seed + 1, ...`` and keep the highest F.
-      prior: the prior objects (:class:`gcmfa.models.priors.GCMFAPrior`); ``None``: the
-        documented data-scaled defaults (:func:`gcmfa.models.priors.default_prior`).
-      dtype: working float dtype (``None``: float64 under ``jax_enable_x64``, else float32).
-      max_iter, tol: sweeps per re-convergence and the relative change of F that stops them.
-      noise: ``"diagonal"`` (the paper's shared diagonal $\\Psi$) or ``"isotropic"``.
-      n_neighbors, eigen_solver: the LLE / Isomap neighbourhood and LLE's eigen-solver.
-      search: the model search (:class:`gcmfa.inference.selection.SearchConfig`); ``None``: the
-        method's own (:data:`FIT_METHODS`).
-      svi: the ``svi`` method's settings.
-    """
-
-    max_components: int = 20
-    max_latent_dim: int = 5
-    components: int | None = None
-    latent_dim: int | None = None
-    init: str = "isomap"
-    seed: int = 0
-    restarts: int = 1
-    prior: GCMFAPrior | None = dataclasses.field(default=None, compare=False)
-    dtype: Any = None
-    max_iter: int = 500
-    tol: float = 1e-6
-    noise: str = "diagonal"
-    n_neighbors: int = 12
-    eigen_solver: str = "auto"
-    search: SearchConfig | None = None
-    svi: SVIOptions = SVIOptions()
-
-    def __post_init__(self):
-        if (self.components is None) != (self.latent_dim is None):
-            raise ValueError("components and latent_dim: give both (a fixed structure) or neither")
-        for name in ("max_components", "max_latent_dim", "components", "latent_dim", "restarts",
-                     "max_iter"):  # fmt: skip
-            value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value}")
-        if self.init not in INIT_METHODS:
-            raise ValueError(f"init must be one of {INIT_METHODS}, got {self.init!r}")
-        if self.noise not in NOISE_MODELS:
-            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
-        if not self.tol > 0:
-            raise ValueError(f"tol must be positive, got {self.tol}")
-
-    @property
-    def fixed(self) -> bool:
-        """A fixed structure (S and d given): no model selection."""
-        return self.components is not None
-
-    @property
-    def capacity(self) -> tuple[int, int]:
-        """(K, d_max): the fixed S and d, or the capacity of model selection."""
-        if self.fixed:
-            return int(self.components), int(self.latent_dim)
-        return int(self.max_components), int(self.max_latent_dim)
-
-
-class FitOutput(NamedTuple):
-    """A fitted model ready to save, its JSON summary and the search record (``None`` for SVI)."""
-
-    fitted: FittedModel
-    summary: dict
-    selection: SelectionResult | None
-
-
-Progress = Callable[[Record], None]
-
-
-class FitMethod(NamedTuple):
-    """An entry of :data:`FIT_METHODS`.
-
-    :param fit: ``fit(x, options, *, progress=None) -> FitOutput``.
-    :param search: the method's default model search, or ``None`` if it fits a fixed structure
-      only (then ``options.components`` and ``options.latent_dim`` are required).
-    :param restarts: whether ``options.restarts > 1`` is supported.
-    """
-
-    name: str
-    fit: Callable[..., FitOutput]
-    search: SearchConfig | None
-    restarts: bool
-    description: str
 
 
 # ----------------------------------------------------------------------------- shared parts
@@ -257,8 +162,57 @@ def _numpy_params(params: GCMFAParams) -> GCMFAParams:
 # ----------------------------------------------------------------------------- the methods
 
 
+def _structure(options: FitOptions) -> str | None:
+    """The noise structure to fit: ``options.noise``, or ``None`` (the prior's own) for auto."""
+    return None if options.noise == "auto" else options.noise
+
+
+def fit_with_noise_choice(fit_once, x, options: FitOptions, *, progress=None) -> FitOutput:
+    """``options.noise == "auto"``: choose between the shared diagonal $\\Psi$ and $\\sigma^2 I$ by F.
+
+    ``fit_once(x, options, progress=...)`` fits one noise structure. With ``"auto"`` it first
+    fits the prior's own structure; if that is the shared diagonal $\\Psi$ and the fit calls
+    more than :data:`gcmfa.inference.noise_share.NOISE_WARNING_SHARE` of some coordinate's
+    variance noise, it fits $\\sigma^2 I$ too and keeps the fit with the higher bound. Both bounds
+    are lower bounds on the evidence of the same data under the same priors but for the noise
+    (the isotropic precision's prior is the diagonal one's mean shape and rate,
+    :func:`gcmfa.models.priors.with_noise_structure`), so F compares them. Why the trigger: a
+    diagonal $\\Psi$ may absorb a coordinate the latent space should carry (the S-curve's
+    axis-aligned height) and the search then never leaves that optimum; where no coordinate is
+    absorbed the second fit would cost a whole search for bounds within the noise prior's few
+    nats. The summary's ``noise_choice`` says what was compared, the bounds and the choice.
+    """
+    if options.noise != "auto":
+        out = fit_once(x, options, progress=progress)
+        out.summary["noise_choice"] = {"chosen": out.summary["noise"], "rule": "given"}
+        return out
+    first = fit_once(x, options, progress=progress)
+    flagged = list(first.summary.get("noise_warning") or [])
+    own = first.summary["noise"]
+    ml2 = options.prior is not None and options.prior.noise_precision is None
+    if not flagged or own != "diagonal" or ml2:
+        first.summary["noise_choice"] = {
+            "chosen": own, "elbo": {own: first.summary["elbo"]}, "flagged": flagged,
+            "rule": "no coordinate mostly noise: the prior's structure, no comparison",
+        }  # fmt: skip
+        return first
+    second = fit_once(x, dataclasses.replace(options, noise="isotropic"), progress=progress)
+    best = second if second.summary["elbo"] > first.summary["elbo"] else first
+    best.summary["noise_choice"] = {
+        "chosen": best.summary["noise"],
+        "elbo": {"diagonal": first.summary["elbo"], "isotropic": second.summary["elbo"]},
+        "flagged": flagged,
+        "rule": "the diagonal fit called these coordinates mostly noise: the higher F of the "
+        "diagonal and the isotropic fit",
+    }
+    best.fitted.meta["summary"]["noise_choice"] = best.summary["noise_choice"]
+    return best
+
+
 def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | None = None):
     """Fit the VBGCMFA with model selection (or a fixed structure) and package the result.
+
+    The noise structure is ``options.noise`` (:func:`fit_with_noise_choice` for ``"auto"``).
 
     With ``options.components`` and ``latent_dim`` given the structure is fixed (capacity = S,
     d_max = d, k-means initial responsibilities in the latent initialisation, no pruning);
@@ -270,13 +224,17 @@ def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | N
       :class:`FitOutput` whose ``fitted`` holds the compact point parameters (posterior means of
       the active components and dimensions) and the full posterior.
     """
+    return fit_with_noise_choice(_fit_vbgcmfa, x, options, progress=progress)
+
+
+def _fit_vbgcmfa(x, options: FitOptions, *, progress: Progress | None = None) -> FitOutput:
     t0 = time.perf_counter()
     x = np.asarray(x)
     k_cap, d_cap = options.capacity
     search = _search(options, VBGCMFA_SEARCH)
     backend = GCMFABackend(x, GCMFAConfig(k_cap, d_cap, x.shape[1]), options.prior,
                            dtype=options.dtype, max_iter=options.max_iter, tol=options.tol,
-                           noise=options.noise)  # fmt: skip
+                           noise=_structure(options))  # fmt: skip
 
     def run(seed_r: int) -> SelectionResult:
         start = initialise(x, capacity=k_cap, latent_dim=d_cap,
@@ -292,10 +250,11 @@ def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | N
     summary = fit_summary(
         "vbgcmfa", num_components=result.num_components, latent_dim=params.latent_dim,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result, **noise_report(x, params),
+        seconds=time.perf_counter() - t0, selection=result, noise=backend.noise,
+        **noise_report(x, params),
     )  # fmt: skip
     meta = _header(
-        summary, options, backend.prior, init=options.init, noise=options.noise,
+        summary, options, backend.prior, init=options.init, noise=backend.noise,
         restarts={"count": int(options.restarts), "elbo": restart_elbos},
         capacity={"max_components": k_cap, "max_latent_dim": d_cap},
         ard_rule={
@@ -325,15 +284,25 @@ def fit_post_coordination(x, options: FitOptions = FitOptions(), *, progress=Non
 
     Returns:
       :class:`FitOutput`; ``fitted.params`` has full (S, d, d) latent covariances and
-      ``selection.extra["alignment"]`` the LLC solution.
+      ``selection.extra["alignment"]`` the LLC solution. The noise (Beal's ML-II point estimate)
+      is ``"diagonal"`` or ``"isotropic"``, chosen by :func:`fit_with_noise_choice` for ``"auto"``
+      on the VBMFA bound.
     """
+    if options.noise == "component":
+        raise ValueError(
+            "post-coordination shares one Psi (diagonal or isotropic) across components"
+        )
+    return fit_with_noise_choice(_fit_post_coordination, x, options, progress=progress)
+
+
+def _fit_post_coordination(x, options: FitOptions, *, progress=None) -> FitOutput:
     t0 = time.perf_counter()
     x = np.asarray(x)
     k_cap, d_cap = options.capacity
     search = _search(options, BEAL_SEARCH)  # the VBMFA backend masks no dimension (mask_dims)
     backend = VBMFABackend(x, GCMFAConfig(k_cap, d_cap, x.shape[1]), options.prior,
                            dtype=options.dtype, max_iter=options.max_iter, tol=options.tol,
-                           noise=options.noise)  # fmt: skip
+                           noise=_structure(options))  # fmt: skip
 
     def run(seed_r: int) -> SelectionResult:
         resp0 = kmeans_responsibilities(x, k_cap if options.fixed else 1, k_cap, seed=seed_r)
@@ -352,12 +321,13 @@ def fit_post_coordination(x, options: FitOptions = FitOptions(), *, progress=Non
     summary = fit_summary(
         "post-coordination", num_components=result.num_components, latent_dim=d,
         elbo=result.elbo, elbo_trace=result.elbo_trace, iterations=result.iterations,
-        seconds=time.perf_counter() - t0, selection=result, **noise_report(x, params),
+        seconds=time.perf_counter() - t0, selection=result, noise=backend.noise,
+        **noise_report(x, params),
     )  # fmt: skip
     meta = _header(
         summary, options, backend.prior,
         elbo_kind="VBMFA bound (Beal 2003), not comparable with the VBGCMFA bound",
-        restarts={"count": int(options.restarts), "elbo": restart_elbos}, noise=options.noise,
+        restarts={"count": int(options.restarts), "elbo": restart_elbos}, noise=backend.noise,
         capacity={"max_components": k_cap, "max_latent_dim": d_cap},
         alignment={"n_neighbors": options.n_neighbors,
                    "eigenvalues": alignment.eigenvalues.tolist()},
@@ -393,6 +363,8 @@ def fit_svi_method(x, options: FitOptions, *, progress=None):
     x = jnp.asarray(np.asarray(x), dtype)
     config = GCMFAConfig(int(options.components), int(options.latent_dim), x.shape[1])
     prior = options.prior or default_prior(x, config.latent_dim, dtype=dtype)
+    if _structure(options) is not None:
+        prior = with_noise_structure(prior, options.noise)
     prior = jax.tree.map(lambda v: jnp.asarray(v, dtype), prior)  # one dtype in the SVI runner
     t0 = time.perf_counter()
     start = cavi_start(x, config, prior, init=options.init, seed=options.seed)
@@ -406,6 +378,7 @@ def fit_svi_method(x, options: FitOptions, *, progress=None):
         "svi", num_components=config.num_components, latent_dim=config.latent_dim,
         elbo=float(np.mean(tail)), elbo_trace=trace[:: max(1, svi.num_steps // 200)],
         iterations=svi.num_steps, seconds=seconds, guide=svi.guide,
+        noise=noise_structure(prior.noise_precision),
         elbo_se=float(np.std(tail) / np.sqrt(tail.size)), svi_seconds=float(times[-1]),
     )  # fmt: skip
     meta = _header(summary, options, prior, guide=svi.guide, num_steps=svi.num_steps, lr=svi.lr)
@@ -438,6 +411,7 @@ def fit(x, method: str = "vbgcmfa", options: FitOptions = FitOptions(), *, progr
 register_fit_method(FitMethod("vbgcmfa", fit_vbgcmfa, VBGCMFA_SEARCH, True,
                               "the VBGCMFA by CAVI, S and d chosen by the bound"))  # fmt: skip
 register_fit_method(FitMethod("post-coordination", fit_post_coordination, BEAL_SEARCH, True,
-                              "Beal's VBMFA, then the Teh-Roweis alignment (paper Sect. 5.3)"))  # fmt: skip
+                              "Beal's VBMFA, then the Teh-Roweis alignment (paper Sect. 5.3)",
+                              ("auto", "diagonal", "isotropic")))  # fmt: skip
 register_fit_method(FitMethod("svi", fit_svi_method, None, False,
                               "NumPyro SVI of the meanfield guide on a fixed S and d"))  # fmt: skip

@@ -29,7 +29,7 @@ from gcmfa.inference.posterior import (
     expected_precision,
     posterior_means,
 )
-from gcmfa.models.priors import GCMFAPrior
+from gcmfa.models.priors import GCMFAPrior, noise_shape
 from gcmfa.models.types import GCMFAConfig
 
 __all__ = [
@@ -53,8 +53,8 @@ PARAM_SHAPES = {
     "q_centres_scale_tril": "(S, d, d)",
     "q_latent_precision_shape": "(S, d)",
     "q_latent_precision_rate": "(S, d)",
-    "q_noise_shape": "(D,)  (absent when the noise precision is a point estimate)",
-    "q_noise_rate": "(D,)",
+    "q_noise_shape": "(D,), () isotropic or (S, D) per component (absent for a point estimate)",
+    "q_noise_rate": "(D,), () or (S, D)",
     "q_assignment_probs": "(N, S)",
     "q_latent_loc": "(N, d)",
     "q_latent_scale_tril": "(N, d, d)",
@@ -109,9 +109,11 @@ def init_guide_params(
         "q_latent_loc": latent,
         "q_latent_scale_tril": jnp.broadcast_to(0.1 * eye(d, dtype=dtype), (N, d, d)),
     }
-    if prior.noise_precision is not None:
-        params["q_noise_shape"] = jnp.full((D,), 1.0 + N / 2, dtype)
-        params["q_noise_rate"] = ((1.0 + N / 2) * noise_var).astype(dtype)
+    if prior.noise_precision is not None:  # E[psi] = 1 / noise_var in the structure's shape
+        nshape = noise_shape(prior.noise_precision, S, D)
+        nvar = jnp.mean(noise_var) if nshape == () else jnp.broadcast_to(noise_var, nshape)
+        params["q_noise_shape"] = jnp.full(nshape, 1.0 + N / 2, dtype)
+        params["q_noise_rate"] = ((1.0 + N / 2) * nvar).astype(dtype)
     else:
         params["noise_precision"] = (1.0 / noise_var).astype(dtype)
     return params
@@ -213,9 +215,10 @@ def guide_params_from_cavi(state, *, data=None, prior=None) -> dict[str, Array]:
     noise = posterior.noise_precision
     if isinstance(noise, QPoint):
         params["noise_precision"] = arr(noise.value)
-    else:
-        params["q_noise_shape"] = arr(noise.shape)
-        params["q_noise_rate"] = arr(noise.rate)
+    else:  # per-component noise keeps the active components' factors
+        shape, rate = np.asarray(noise.shape), np.asarray(noise.rate)
+        params["q_noise_shape"] = arr(shape[act] if shape.ndim == 2 else shape)
+        params["q_noise_rate"] = arr(rate[act] if rate.ndim == 2 else rate)
     return params
 
 
@@ -277,8 +280,10 @@ def autonormal_init_values(state) -> dict[str, Array]:
         "centres": pm.centres,
         "latent_precision": 1.0 / pm.latent_variances,
     }
-    if not isinstance(posterior.noise_precision, QPoint):
-        values["noise_precision"] = 1.0 / pm.noise_variances
+    noise = posterior.noise_precision
+    if not isinstance(noise, QPoint):
+        iso = np.ndim(noise.shape) == 0  # the site is one precision
+        values["noise_precision"] = 1.0 / (pm.noise_variances[0] if iso else pm.noise_variances)
     if local is not None:
         values["latent"] = np.asarray(local.latent_mean)[:, dims]
     return {k: jnp.asarray(v, dtype) for k, v in values.items()}

@@ -54,7 +54,7 @@ from numpyro.infer.autoguide import AutoNormal
 from numpyro.infer.initialization import init_to_median, init_to_value
 
 from gcmfa.models.gcmfa import gcmfa_model
-from gcmfa.models.priors import GCMFAPrior
+from gcmfa.models.priors import GCMFAPrior, noise_shape, noise_structure
 from gcmfa.models.types import GCMFAConfig
 
 __all__ = [
@@ -75,7 +75,6 @@ def check_guide(guide: str) -> str:
     if guide not in GUIDES:
         raise ValueError(f"guide must be one of {GUIDES}, got {guide!r}")
     return guide
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -167,9 +166,11 @@ def meanfield_guide(
     la = numpyro.param("q_latent_precision_shape", ones(S, d), constraint=pos)
     lb = numpyro.param("q_latent_precision_rate", ones(S, d), constraint=pos)
     shapes = [conc, a, la]
-    if prior.noise_precision is not None:
-        na = numpyro.param("q_noise_shape", ones(D), constraint=pos)
-        nb = numpyro.param("q_noise_rate", ones(D), constraint=pos)
+    structure = noise_structure(prior.noise_precision)
+    if prior.noise_precision is not None:  # the noise structure's shape: (D,), () or (S, D)
+        nshape = noise_shape(prior.noise_precision, S, D)
+        na = numpyro.param("q_noise_shape", ones(*nshape), constraint=pos)
+        nb = numpyro.param("q_noise_rate", ones(*nshape), constraint=pos)
         shapes.append(na)
     draws = _joint_gamma(numpyro.prng_key(), shapes)
 
@@ -207,10 +208,17 @@ def meanfield_guide(
             _PresampledGamma(la, lb, draws[2] / lb).to_event(1),
             infer=infer("latent_precision"),
         )
-    if prior.noise_precision is not None:
+        if structure == "component":
+            numpyro.sample(
+                "noise_precision",
+                _PresampledGamma(na, nb, draws[3] / nb).to_event(1),
+                infer=infer("noise_precision"),
+            )
+    if prior.noise_precision is not None and structure != "component":
+        noise_q = _PresampledGamma(na, nb, draws[3] / nb)
         numpyro.sample(
             "noise_precision",
-            _PresampledGamma(na, nb, draws[3] / nb).to_event(1),
+            noise_q if structure == "isotropic" else noise_q.to_event(1),
             infer=infer("noise_precision"),
         )
 
@@ -245,7 +253,15 @@ def analytic_kl_sites(prior: GCMFAPrior, config: GCMFAConfig) -> tuple[str, ...]
             prior.latent_precision.distribution((d,)).expand((S,)),
         ),
     }
-    if prior.noise_precision is not None:
+    structure = noise_structure(prior.noise_precision)
+    if structure == "isotropic":
+        pairs["noise_precision"] = (dist.Gamma(1.0, 1.0), prior.noise_precision.distribution())
+    elif structure == "component":
+        pairs["noise_precision"] = (
+            gamma(S, D),
+            prior.noise_precision.distribution((D,)).expand((S,)),
+        )
+    elif prior.noise_precision is not None:
         pairs["noise_precision"] = (gamma(D), prior.noise_precision.distribution((D,)))
     return tuple(name for name in _ANALYTIC_KL_SITES if name in pairs and _has_kl(*pairs[name]))
 

@@ -149,8 +149,12 @@ def _rebuild_posterior(node, arrays: dict, version: int, where: str, depth: int 
     cls = POSTERIOR_TYPES[_type_name(node, version, where)]
     fields = node.get("fields")
     if not isinstance(fields, dict) or set(fields) != set(cls._fields):
-        raise InputError(f"{where}: posterior {cls.__name__} needs exactly the fields {cls._fields}")
-    return cls(*(_rebuild_posterior(fields[f], arrays, version, where, depth + 1) for f in cls._fields))
+        raise InputError(
+            f"{where}: posterior {cls.__name__} needs exactly the fields {cls._fields}"
+        )
+    return cls(
+        *(_rebuild_posterior(fields[f], arrays, version, where, depth + 1) for f in cls._fields)
+    )
 
 
 def _check_posterior(post, params: GCMFAParams, where: str) -> None:
@@ -169,13 +173,20 @@ def _check_posterior(post, params: GCMFAParams, where: str) -> None:
         "centres.mean": (post.centres.mean, (k, d)),
         "centres.cov": (post.centres.cov, (k, d, d)),
         "latent_precision": (post.latent_precision.shape, (k, d)),
-        "noise_precision": (np.asarray(post.noise_precision[0]), (obs_dim,)),
         "active": (post.active, (k,)),
         "active_dims": (post.active_dims, (d,)),
     }
     for name, (array, shape) in expected.items():
         if np.shape(array) != shape:
             raise InputError(f"{where}: posterior {name} has shape {np.shape(array)}, not {shape}")
+    noise_shape = np.shape(
+        post.noise_precision[0]
+    )  # the noise structures: shared, isotropic, per s
+    if noise_shape not in ((obs_dim,), (), (k, obs_dim)):
+        raise InputError(
+            f"{where}: posterior noise_precision has shape {noise_shape}, not ({obs_dim},), () "
+            f"or ({k}, {obs_dim})"
+        )
     if post.active.dtype != bool or post.active_dims.dtype != bool:
         raise InputError(f"{where}: posterior masks must be boolean")
     compact = (int(post.active.sum()), int(post.active_dims.sum()), obs_dim)
@@ -205,7 +216,7 @@ def _check_params(arrays: dict, meta: dict, where: str) -> GCMFAParams:
         "loadings": (s, obs, d),
         "centres": (s, d),
         "latent_variances": (s, d, d) if params.latent_variances.ndim == 3 else (s, d),
-        "noise_variances": (obs,),
+        "noise_variances": (s, obs) if params.noise_variances.ndim == 2 else (obs,),
     }
     for name, shape in expected.items():
         a = getattr(params, name)

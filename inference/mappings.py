@@ -68,10 +68,11 @@ def _latent_precision(params: GCMFAParams) -> tuple[Array, Array]:
 
 def _component_terms(params: GCMFAParams):
     """Per-component quantities shared by both mappings (computed once per call)."""
-    psi_inv = 1.0 / params.noise_variances  # (D,)
+    # (S, D): a shared Psi broadcast, or each component's Psi_s
+    psi_inv = jnp.broadcast_to(1.0 / params.noise_variances, params.means.shape)
     sig_inv, _ = _latent_precision(params)  # (S, d, d)
     lam = params.loadings  # (S, D, d)
-    ltpl = jnp.einsum("sik,i,sil->skl", lam, psi_inv, lam)  # Lambda^T Psi^-1 Lambda, (S, d, d)
+    ltpl = jnp.einsum("sik,si,sil->skl", lam, psi_inv, lam)  # Lambda^T Psi^-1 Lambda, (S, d, d)
     v = ltpl + sig_inv  # V_s, (S, d, d)
     v_chol = jnp.linalg.cholesky(v)
     eye = jnp.eye(v.shape[-1], dtype=v.dtype)
@@ -122,12 +123,12 @@ def _exact_posterior(params: GCMFAParams, x: Array, terms) -> tuple[Array, Array
     """Exact $p(s \\mid x)$, per-component means $m_s(x)$ and the log marginal per component."""
     psi_inv, sig_inv, _, _, v_inv, logdet_v = terms
     r = x[..., None, :] - params.means  # (..., S, D)
-    b = jnp.einsum("sik,i,...si->...sk", params.loadings, psi_inv, r)  # (..., S, d)
+    b = jnp.einsum("sik,si,...si->...sk", params.loadings, psi_inv, r)  # (..., S, d)
     vb = jnp.einsum("skl,...sl->...sk", v_inv, b)  # V^-1 b, (..., S, d)
     # Woodbury: r^T (Psi + L Sig L^T)^-1 r = r^T Psi^-1 r - b^T V^-1 b;
     # log|Psi + L Sig L^T| = log|Psi| + log|Sig| + log|V|.
-    quad = jnp.einsum("...si,i->...s", r**2, psi_inv) - jnp.sum(b * vb, axis=-1)
-    logdet = jnp.sum(jnp.log(params.noise_variances)) + _latent_precision(params)[1] + logdet_v
+    quad = jnp.einsum("...si,si->...s", r**2, psi_inv) - jnp.sum(b * vb, axis=-1)
+    logdet = -jnp.sum(jnp.log(psi_inv), axis=-1) + _latent_precision(params)[1] + logdet_v
     obs_dim = params.means.shape[-1]
     log_marg = -0.5 * (quad + logdet + obs_dim * _LOG_2PI)  # (..., S)
     logits = jnp.log(params.weights) + log_marg
@@ -172,6 +173,7 @@ def data_to_latent(
     r = x[..., None, :] - params.means  # (..., S, D)
     log_pi = jnp.log(params.weights)
     _, logdet_sig = _latent_precision(params)  # (S,)
+    logdet_psi = -jnp.sum(jnp.log(psi_inv), axis=-1)  # (S,)
 
     def q_g(q_s):
         prec = jnp.einsum("...s,skl->...kl", q_s, v)  # Sigma_g^-1 = sum_s q_s V_s
@@ -183,14 +185,16 @@ def data_to_latent(
     def q_s_of(mean, cov):
         gk = mean[..., None, :] - params.centres  # g_n^(s), (..., S, d)
         res = r - jnp.einsum("sik,...sk->...si", params.loadings, gk)  # (..., S, D)
-        # xi_n^(s) up to terms constant in s (Appendix, Eq. 13), with Sigma_s^-1 in the trace.
+        # xi_n^(s) up to terms constant in s (Appendix, Eq. 13), with Sigma_s^-1 in the trace
+        # and log|Psi_s| (which the paper's shared Psi makes constant).
         xi = (
             -log_pi
             + 0.5 * logdet_sig
+            + 0.5 * logdet_psi  # constant in s unless each component has its own Psi_s
             + 0.5 * jnp.einsum("...sk,skl,...sl->...s", gk, sig_inv, gk)
             + 0.5 * jnp.einsum("skl,...lk->...s", sig_inv, cov)
             + 0.5 * jnp.einsum("...kl,slk->...s", cov, ltpl)
-            + 0.5 * jnp.einsum("...si,i->...s", res**2, psi_inv)
+            + 0.5 * jnp.einsum("...si,si->...s", res**2, psi_inv)
         )
         return jax.nn.softmax(-xi, axis=-1)
 

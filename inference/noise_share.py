@@ -29,7 +29,10 @@ def noise_shares(x, noise_variances) -> np.ndarray:
 def noise_report(x, params: GCMFAParams) -> dict:
     """The ``--json`` keys ``noise_share`` (per coordinate) and ``noise_warning`` (the coordinates
     above :data:`NOISE_WARNING_SHARE`)."""
-    share = noise_shares(x, params.noise_variances)
+    psi = np.asarray(params.noise_variances, np.float64)
+    if psi.ndim == 2:  # one Psi_s per component: the mixture's expected noise variance
+        psi = np.asarray(params.weights, np.float64) @ psi
+    share = noise_shares(x, psi)
     return {
         "noise_share": [round(float(v), 4) for v in share],
         "noise_warning": np.flatnonzero(share > NOISE_WARNING_SHARE).tolist(),

@@ -14,7 +14,8 @@ latent *capacity* (d_max):
   of output row i (Beal's augmented loading; the **last** entry of the row is $\\mu_{s,i}$);
 - $q(\\kappa_s) = N(\\bar\\kappa_s, C_{\\kappa,s})$, full d x d covariance;
 - $q(\\tau_{s,j}) = \\mathrm{Gamma}$, $\\tau_{s,j} = 1/\\Sigma_{s,jj}$;
-- $q(\\psi_i) = \\mathrm{Gamma}$, $\\psi_i = 1/\\Psi_{ii}$, or a point mass :class:`QPoint` when the
+- $q(\\psi_i) = \\mathrm{Gamma}$, $\\psi_i = 1/\\Psi_{ii}$ (one $\\psi$ when isotropic, one $\\psi_{si}$ per
+  component when the prior declares per-component noise), or a point mass :class:`QPoint` when the
   prior on the noise is ``None`` (Beal's ML-II estimate; the bound then has no noise KL term and
   $E[\\log\\psi] = \\log\\psi$);
 - $q(s_n)$ categorical (responsibilities) and $q(g_n) = N(m_n, C_n)$, independent of $s_n$
@@ -123,8 +124,9 @@ class Posterior(NamedTuple):
     :param loadings: $q([\\Lambda_s, \\mu_s])$, :class:`QRowGaussian` (K, D, d+1).
     :param centres: $q(\\kappa)$, :class:`QGaussian` (K, d).
     :param latent_precision: $q(\\Sigma_s^{-1})$ (diagonal), :class:`QGamma` (K, d).
-    :param noise_precision: $q(\\Psi^{-1})$ (diagonal), :class:`QGamma` (D,), or :class:`QPoint`
-        (D,) for the ML-II point estimate.
+    :param noise_precision: $q(\\Psi^{-1})$ (diagonal), :class:`QGamma` in the noise structure's
+        shape ((D,) shared, () isotropic, (K, D) per component), or :class:`QPoint` (D,) for the
+        ML-II point estimate.
     :param active: (K,) bool, components in use.
     :param active_dims: (d,) bool, latent dimensions in use (shared by all components).
     """
@@ -275,6 +277,10 @@ def posterior_means(posterior: Posterior) -> GCMFAParams:
     centres = np.asarray(posterior.centres.mean)[active][:, dims]
     latent_var = 1.0 / np.asarray(expected_precision(posterior.latent_precision))[active][:, dims]
     noise_var = 1.0 / np.asarray(expected_precision(posterior.noise_precision))
+    if noise_var.ndim == 2:  # one Psi_s per component
+        noise_var = noise_var[active]
+    else:  # shared: (D,), or one isotropic variance broadcast to (D,)
+        noise_var = np.broadcast_to(noise_var, w_mean.shape[1:2]).copy()
     return GCMFAParams(
         weights=jnp.asarray(alpha / alpha.sum()),
         means=jnp.asarray(means),

@@ -15,7 +15,9 @@
 
 Site names (stable; guides, CAVI converters and the ArviZ adapter rely on them):
 ``"weights"``, ``"ard_precision"`` (S, d), ``"loadings"`` (S, D, d), ``"means"`` (S, D),
-``"centres"`` (S, d), ``"latent_precision"`` (S, d), ``"noise_precision"`` (D,),
+``"centres"`` (S, d), ``"latent_precision"`` (S, d), ``"noise_precision"`` (D,) (the noise
+structure its prior declares, :func:`gcmfa.models.priors.noise_structure`: () for
+$\\Psi = \\psi^{-1} I$, (S, D) in the components plate for one $\\Psi_s$ per component),
 ``"assignment"`` (N,), ``"latent"`` (N, d), ``"obs"`` (N, D). Plates: ``"components"``, ``"data"``.
 
 Decisions where the paper is silent or inconsistent, and why:
@@ -51,7 +53,7 @@ import numpyro.distributions as dist
 from jax import Array
 from numpyro.ops.indexing import Vindex
 
-from gcmfa.models.priors import GCMFAPrior
+from gcmfa.models.priors import GCMFAPrior, noise_structure
 from gcmfa.models.types import GCMFAConfig
 
 SITES = (
@@ -95,6 +97,7 @@ def gcmfa_model(
     if num_data is None:
         raise ValueError("gcmfa_model needs data or num_data")
 
+    structure = noise_structure(prior.noise_precision)
     weights = numpyro.sample("weights", prior.weights.distribution(num_components))
     with numpyro.plate("components", num_components, dim=-1):
         ard = numpyro.sample("ard_precision", prior.ard.distribution((latent_dim,)))
@@ -112,11 +115,20 @@ def gcmfa_model(
         latent_precision = numpyro.sample(
             "latent_precision", prior.latent_precision.distribution((latent_dim,))
         )
+        if structure == "component":  # one diagonal Psi_s per component
+            noise_precision = numpyro.sample(
+                "noise_precision", prior.noise_precision.distribution((obs_dim,))
+            )
     if prior.noise_precision is None:
         noise_precision = numpyro.param(
             "noise_precision", jnp.ones(obs_dim), constraint=dist.constraints.positive
         )
-    else:
+    elif structure == "isotropic":  # Psi = I / psi
+        noise_precision = numpyro.sample("noise_precision", prior.noise_precision.distribution())
+        noise_precision = jnp.broadcast_to(
+            noise_precision[..., None], noise_precision.shape + (obs_dim,)
+        )
+    elif structure == "diagonal":
         noise_precision = numpyro.sample(
             "noise_precision", prior.noise_precision.distribution((obs_dim,))
         )
@@ -131,6 +143,8 @@ def gcmfa_model(
         loc = Vindex(means)[..., s, :] + jnp.einsum(
             "...ij,...j->...i", Vindex(loadings)[..., s, :, :], g - kappa
         )
+        if structure == "component":
+            noise_precision = Vindex(noise_precision)[..., s, :]
         numpyro.sample(
             "obs", dist.Normal(loc, 1.0 / jnp.sqrt(noise_precision)).to_event(1), obs=data
         )

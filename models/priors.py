@@ -72,6 +72,95 @@ class GaussianPrior(NamedTuple):
         return dist.Normal(loc, scale).to_event(1)
 
 
+class IsotropicGammaPrior(NamedTuple):
+    """Isotropic noise $\\Psi = \\psi^{-1} I$ with one precision $\\psi \\sim \\mathrm{Gamma}(a^*, b^*)$.
+
+    A noise structure for ``noise_precision`` (site shape ()): every coordinate of every component
+    gets the same noise variance. Conjugate like :class:`GammaPrior`; ``shape`` and ``rate`` are
+    scalars.
+    """
+
+    shape: Array
+    rate: Array
+
+    conjugate = True
+
+    def distribution(self, shape: tuple[int, ...] = ()) -> dist.Distribution:
+        del shape  # one precision whatever D is
+        return dist.Gamma(jnp.asarray(self.shape), jnp.asarray(self.rate))
+
+
+class ComponentGammaPrior(NamedTuple):
+    """Per-component diagonal noise $\\Psi_s$, $1/\\Psi_{s,ii} \\sim \\mathrm{Gamma}(a^*_i, b^*_i)$
+    independently for every component s (the "unique" errors of McLachlan's MFA, EMMIXmfa).
+
+    A noise structure for ``noise_precision`` (site shape (S, D), in the components plate): the
+    paper's model shares one $\\Psi$ across components (:class:`GammaPrior`); this variant lets
+    each component's residual variance differ, which makes the mixture marginal a stronger density
+    at the cost of D parameters per component. Conjugate; ``shape`` and ``rate`` broadcast to (D,).
+    """
+
+    shape: Array
+    rate: Array
+
+    conjugate = True
+
+    def distribution(self, shape: tuple[int, ...]) -> dist.Distribution:
+        a = jnp.broadcast_to(self.shape, shape)
+        b = jnp.broadcast_to(self.rate, shape)
+        return dist.Gamma(a, b).to_event(len(shape))
+
+
+NOISE_STRUCTURES = ("diagonal", "isotropic", "component")
+"""The noise structures, named by the ``noise_precision`` prior that declares them: ``GammaPrior``
+(or ``None``, an ML-II point estimate) the paper's shared diagonal $\\Psi$,
+:class:`IsotropicGammaPrior` $\\sigma^2 I$, :class:`ComponentGammaPrior` one diagonal $\\Psi_s$ per
+component."""
+
+
+def noise_structure(noise_prior) -> str:
+    """The noise structure (:data:`NOISE_STRUCTURES`) a ``noise_precision`` prior declares."""
+    if isinstance(noise_prior, IsotropicGammaPrior):
+        return "isotropic"
+    if isinstance(noise_prior, ComponentGammaPrior):
+        return "component"
+    return "diagonal"
+
+
+def noise_shape(noise_prior, num_components: int, obs_dim: int) -> tuple[int, ...]:
+    """The shape of the ``noise_precision`` site: () isotropic, (D,) shared, (S, D) per component."""
+    return {"isotropic": (), "diagonal": (obs_dim,), "component": (num_components, obs_dim)}[
+        noise_structure(noise_prior)
+    ]
+
+
+def with_noise_structure(prior: GCMFAPrior, structure: str) -> GCMFAPrior:
+    """``prior`` with its noise prior recast as ``structure`` (:data:`NOISE_STRUCTURES`).
+
+    The hyperparameters carry over: per-coordinate ones stay per coordinate (``"component"``
+    repeats them for every component); ``"isotropic"`` takes the mean shape and the mean rate
+    over coordinates (for the default prior, Gamma(1, 1e-3 * the mean data variance)).
+    An ML-II prior (``None``) stays ``None`` for ``"diagonal"`` and is refused otherwise.
+    """
+    if structure not in NOISE_STRUCTURES:
+        raise ValueError(f"noise structure must be one of {NOISE_STRUCTURES}, got {structure!r}")
+    noise = prior.noise_precision
+    if noise is None:
+        if structure != "diagonal":
+            raise ValueError(
+                f"{structure} noise is a VB factor: give noise_precision a Gamma prior"
+            )
+        return prior
+    a, b = jnp.asarray(noise.shape), jnp.asarray(noise.rate)
+    if structure == "isotropic":
+        new = IsotropicGammaPrior(shape=jnp.mean(a), rate=jnp.mean(b))
+    elif structure == "component":
+        new = ComponentGammaPrior(shape=a, rate=b)
+    else:
+        new = GammaPrior(shape=a, rate=b)
+    return prior._replace(noise_precision=new)
+
+
 class LogNormalPrior(NamedTuple):
     """A non-conjugate alternative for any precision: $\\log \\rho \\sim N(\\text{loc}, \\text{scale}^2)$.
 
@@ -101,7 +190,10 @@ class GCMFAPrior(NamedTuple):
     :param latent_precision: prior on the precisions $1/\\Sigma_{s,jj}$ (site
         ``"latent_precision"``), :class:`GammaPrior`.
     :param noise_precision: prior on $1/\\Psi_{ii}$ (site ``"noise_precision"``),
-        :class:`GammaPrior`, or ``None`` for a point estimate of $\\Psi$ (ML-II, as in Beal's VBMFA).
+        :class:`GammaPrior` (the paper's shared diagonal $\\Psi$), or ``None`` for a point estimate
+        of it (ML-II, as in Beal's VBMFA); :class:`IsotropicGammaPrior` ($\\sigma^2 I$) or
+        :class:`ComponentGammaPrior` (one diagonal $\\Psi_s$ per component) declare the other
+        noise structures (:func:`noise_structure`).
     """
 
     weights: DirichletPrior
@@ -109,7 +201,7 @@ class GCMFAPrior(NamedTuple):
     means: GaussianPrior
     centres: GaussianPrior
     latent_precision: GammaPrior
-    noise_precision: GammaPrior | None
+    noise_precision: GammaPrior | IsotropicGammaPrior | ComponentGammaPrior | None
 
 
 def default_prior(
@@ -175,7 +267,7 @@ def check_conjugate(prior: GCMFAPrior) -> None:
         "means": GaussianPrior,
         "centres": GaussianPrior,
         "latent_precision": GammaPrior,
-        "noise_precision": (GammaPrior, type(None)),
+        "noise_precision": (GammaPrior, IsotropicGammaPrior, ComponentGammaPrior, type(None)),
     }
     for name, family in expected.items():
         value = getattr(prior, name)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -46,7 +47,8 @@ class GCMFAParams(NamedTuple):
     :param loadings: $\\Lambda_s$, (S, D, d).
     :param centres: $\\kappa_s$, (S, d).
     :param latent_variances: diagonal of $\\Sigma_s$, (S, d).
-    :param noise_variances: diagonal of $\\Psi$, (D,), shared by all components.
+    :param noise_variances: diagonal of $\\Psi$, (D,), shared by all components; or (S, D), the
+        diagonal of each component's $\\Psi_s$ (per-component noise).
     """
 
     weights: Array
@@ -75,4 +77,5 @@ class GCMFAParams(NamedTuple):
         """Marginal data covariance of each component, $\\Lambda_s \\Sigma_s \\Lambda_s^T + \\Psi$, (S, D, D)."""
         lam = self.loadings
         cov = jnp.einsum("sik,sk,sjk->sij", lam, self.latent_variances, lam)
-        return cov + jnp.diag(self.noise_variances)[None]
+        psi = jnp.broadcast_to(self.noise_variances, self.means.shape)  # (S, D)
+        return cov + jax.vmap(jnp.diag)(psi)

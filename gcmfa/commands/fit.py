@@ -27,7 +27,7 @@ import numpy as np
 from gcmfa.atomic import atomic_file, check_output_file
 from gcmfa.commands.inputs import check_seed, load_data, validate_structure_args
 from gcmfa.errors import InputError
-from gcmfa.inference.fit import FIT_METHODS, FitOptions
+from gcmfa.inference.fit import FIT_METHODS, NOISE_CHOICES, FitOptions
 from gcmfa.inference.initialise import METHODS as INIT_METHODS
 from gcmfa.inference.io import load_model, save_model
 from gcmfa.inference.mappings import data_to_latent, latent_to_data
@@ -87,9 +87,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     p.add_argument(
         "--noise",
-        default="diagonal",
-        choices=["diagonal", "isotropic"],
-        help="shared diagonal Psi (the paper) or Psi = sigma^2 I",
+        default="auto",
+        choices=list(NOISE_CHOICES),
+        help="diagonal: one diagonal Psi shared by the components (the paper); isotropic: "
+        "Psi = sigma^2 I; component: one diagonal Psi_s per component (vbgcmfa, svi); auto "
+        "(default): diagonal, and if that fit calls most of a coordinate's variance noise, "
+        "isotropic too, keeping the higher F (--json: noise_choice)",
     )
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     p.set_defaults(func=run_fit)
@@ -145,6 +148,10 @@ def fit_options(args, method) -> FitOptions:
         )
     if method.search is None and args.merge_tries is not None:
         raise InputError(f"--merge-tries: --method {method.name} does no model search")
+    if args.noise not in method.noises:
+        raise InputError(
+            f"--noise {args.noise}: --method {method.name} takes {', '.join(method.noises)}"
+        )
     if not method.restarts and args.restarts != 1:
         raise InputError(f"--method {method.name}: --restarts is not supported (one run per fit)")
     search = None
@@ -198,7 +205,7 @@ def run_fit(args) -> int:
     noisy = summary.get("noise_warning") or []
     if noisy:
         shares = ", ".join(f"{i}: {summary['noise_share'][i]:.0%}" for i in noisy)
-        hint = " (try --noise isotropic)" if args.noise == "diagonal" else ""
+        hint = " (try --noise auto)" if args.noise == "diagonal" else ""
         print(f"gcmfa fit: warning: the model calls most of these coordinates' variance noise "
               f"({shares}); it does not explain them{hint}", file=sys.stderr)  # fmt: skip
     if args.json:
@@ -206,7 +213,7 @@ def run_fit(args) -> int:
     else:
         print(
             f"{args.out}: {args.method}, S={summary['num_components']}, "
-            f"d={summary['latent_dim']}, F={summary['elbo']:.6g}, "
+            f"d={summary['latent_dim']}, F={summary['elbo']:.6g}, noise {summary['noise']}, "
             f"{summary['iterations']} sweeps, {seconds:.1f} s"
         )
     return 0

@@ -14,8 +14,10 @@ and splits each kind into a **development** half (settings may be chosen on it) 
 both generators and the whole range of each setting.
 
 Each case is fitted as a user runs ``gcmfa fit``: the library defaults and the flags of
-:func:`user_flags` only (S-curves ``--max-latent-dim 3 --noise isotropic``, the issue's
-measurement; GCMFAs ``--max-latent-dim 6``, or D where D < 6). What :func:`run_case` reports, per method:
+:func:`user_flags` only (S-curves ``--max-latent-dim 3``, the noise structure by the
+defaults' choice, ``--noise auto``; until the panel of 2026-12-25 they took the issue's
+``--noise isotropic``; GCMFAs ``--max-latent-dim 6``, or D where D < 6). What :func:`run_case`
+reports, per method:
 
 - S, the dimension of each component as the method's search chose it (the ARD rule per
   component), the effective dimension of each component of the saved parameters (eigenvalues of
@@ -155,8 +157,8 @@ def make_case_data(case: Case) -> CaseData:
 
 def user_flags(case: Case) -> dict:
     """The ``gcmfa fit`` flags a user gives for ``case`` (as :class:`FitOptions` fields)."""
-    if case.kind == "scurve":
-        return {"max_latent_dim": 3, "noise": "isotropic"}
+    if case.kind == "scurve":  # the noise by the defaults' choice (auto), not by a flag
+        return {"max_latent_dim": 3}
     return {"max_latent_dim": min(6, case.obs_dim)}  # LLE embeds in at most D dimensions
 
 

@@ -218,11 +218,18 @@ def test_a_coordinate_left_as_noise_is_named(tmp_path, capsys):
     x = np.column_stack([curve, rng.uniform(0, 1, 300)])  # coordinate 2: independent
     np.save(tmp_path / "x.npy", x)
     argv = ["fit", str(tmp_path / "x.npy"), "--components", "2", "--latent-dim", "1", "--json"]
-    assert main([*argv, "--out", str(tmp_path / "a.npz")]) == 0
+    assert main([*argv, "--noise", "diagonal", "--out", str(tmp_path / "a.npz")]) == 0
     out, err = capsys.readouterr()
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["noise_warning"] == [2] and summary["noise_share"][2] > 0.9
-    assert "warning" in err and "2: " in err and "--noise isotropic" in err
+    assert "warning" in err and "2: " in err and "--noise auto" in err
+    # the default compares sigma^2 I by F; an independent coordinate is noise, so diagonal stays
+    assert main([*argv, "--out", str(tmp_path / "d.npz")]) == 0
+    out, err = capsys.readouterr()
+    choice = json.loads(out.strip().splitlines()[-1])["noise_choice"]
+    assert choice["flagged"] == [2] and choice["chosen"] == "diagonal"
+    assert choice["elbo"]["diagonal"] > choice["elbo"]["isotropic"]
+    assert "warning" in err and "--noise auto" not in err
     np.save(tmp_path / "c.npy", curve)  # the curve alone is explained: no warning
     assert main(["fit", str(tmp_path / "c.npy"), "--components", "2", "--latent-dim", "1",
                  "--json", "--out", str(tmp_path / "b.npz")]) == 0  # fmt: skip
@@ -238,3 +245,13 @@ def test_more_latent_dimensions_than_data_dimensions_is_refused_in_one_line(tmp_
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "at most 3" in err[0] and not (tmp_path / "m.npz").exists()
+
+
+def test_a_noise_structure_the_method_cannot_fit_is_refused_in_one_line(tmp_path, capsys):
+    np.save(tmp_path / "x.npy", np.random.default_rng(0).standard_normal((60, 3)))
+    out = tmp_path / "m.npz"
+    argv = ["fit", str(tmp_path / "x.npy"), "--method", "post-coordination", "--noise",
+            "component", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--noise component" in err[0] and not out.exists()
