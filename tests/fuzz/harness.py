@@ -7,8 +7,18 @@ in the scratch folder and every file that was there unchanged (the user's files 
 deleted or rewritten). :func:`refused_or_done` is for mutations that may leave a valid input
 (e.g. a perturbed number in a mocap file): either a clean refusal as above, or exit 0.
 
-Profiles (``FUZZ_EXAMPLES``): the default suite runs each fuzz test with a few examples (the
-fast profile, a few minutes in all); ``pytest -m slow`` runs the same tests with many more.
+Profiles: every fuzz test is parametrized by :data:`PROFILES`; the default suite runs its
+``[fast]`` case with a few examples (a few minutes in all) and ``pytest -m slow`` its ``[long]``
+case, the same test with many more::
+
+    @pytest.mark.parametrize("profile", PROFILES)
+    def test_something(scratch, profile):
+        @profile
+        @given(x=...)
+        def check(x):
+            ...
+
+        check()
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 from gcmfa.cli import main
@@ -40,6 +51,17 @@ SLOW = settings(
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
 )
+
+
+def profiles(fast: int = FAST_EXAMPLES, slow: int = SLOW_EXAMPLES) -> list:
+    """The two profiles as pytest parameters: ``[fast]`` in the default suite, ``[long]`` slow."""
+    return [
+        pytest.param(settings(parent=FAST, max_examples=fast), id="fast"),
+        pytest.param(settings(parent=SLOW, max_examples=slow), id="long", marks=pytest.mark.slow),
+    ]
+
+
+PROFILES = profiles()
 
 
 def snapshot(folder: Path) -> dict[str, str]:

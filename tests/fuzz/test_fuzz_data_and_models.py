@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 import pytest
-from harness import FAST, SLOW, refused, snapshot
+from harness import PROFILES, refused, snapshot
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -104,23 +104,17 @@ def _data_refused(scratch, x, fmt, verb):
         path.unlink()
 
 
-@FAST
-@given(x=_bad_matrix(), fmt=st.sampled_from(["npy", "npz", "csv"]),
-       verb=st.sampled_from(["fit", "embed", "compare"]))  # fmt: skip
-def test_bad_matrices_are_refused(scratch, x, fmt, verb):
-    if fmt == "csv" and x.dtype.kind in "cbU":
-        return  # a CSV has no dtype: these are the npy/npz cases
-    _data_refused(scratch, x, fmt, verb)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_bad_matrices_are_refused(scratch, profile):
+    @profile
+    @given(x=_bad_matrix(), fmt=st.sampled_from(["npy", "npz", "csv"]),
+           verb=st.sampled_from(["fit", "embed", "compare"]))  # fmt: skip
+    def check(x, fmt, verb):
+        if fmt == "csv" and x.dtype.kind in "cbU":
+            return  # a CSV has no dtype: these are the npy/npz cases
+        _data_refused(scratch, x, fmt, verb)
 
-
-@pytest.mark.slow
-@SLOW
-@given(x=_bad_matrix(), fmt=st.sampled_from(["npy", "npz", "csv"]),
-       verb=st.sampled_from(["fit", "embed", "compare"]))  # fmt: skip
-def test_bad_matrices_are_refused_long(scratch, x, fmt, verb):
-    if fmt == "csv" and x.dtype.kind in "cbU":
-        return
-    _data_refused(scratch, x, fmt, verb)
+    check()
 
 
 def test_unreadable_data_files(scratch):
@@ -142,7 +136,9 @@ def _doctor(arrays: dict, header: dict, how: str, value) -> None:
     elif how == "poison":
         key = sorted(k for k in arrays if k.startswith("params."))[value % 6]
         a = arrays[key].copy()
-        a.flat[value % a.size] = [np.nan, np.inf, -1.0][value % 3] if "noise" in key or "latent" in key else np.nan
+        a.flat[value % a.size] = (
+            [np.nan, np.inf, -1.0][value % 3] if "noise" in key or "latent" in key else np.nan
+        )
         arrays[key] = a
     elif how == "dtype":
         key = sorted(k for k in arrays if k.startswith("params."))[value % 6]
@@ -185,30 +181,30 @@ def _model_refused(scratch, how, value, verb):
 MODEL_EDITS = st.sampled_from(["drop", "poison", "dtype", "header", "weights"])
 
 
-@FAST
-@given(how=MODEL_EDITS, value=st.integers(0, 1000),
-       verb=st.sampled_from(["embed", "reconstruct", "track"]))  # fmt: skip
-def test_doctored_model_files_are_refused(scratch, how, value, verb):
-    _model_refused(scratch, how, value, verb)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_doctored_model_files_are_refused(scratch, profile):
+    @profile
+    @given(how=MODEL_EDITS, value=st.integers(0, 1000),
+           verb=st.sampled_from(["embed", "reconstruct", "track"]))  # fmt: skip
+    def check(how, value, verb):
+        _model_refused(scratch, how, value, verb)
+
+    check()
 
 
-@pytest.mark.slow
-@SLOW
-@given(how=MODEL_EDITS, value=st.integers(0, 1000),
-       verb=st.sampled_from(["embed", "reconstruct", "track"]))  # fmt: skip
-def test_doctored_model_files_are_refused_long(scratch, how, value, verb):
-    _model_refused(scratch, how, value, verb)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_truncated_model_files_are_refused(scratch, profile):
+    @profile
+    @given(cut=st.floats(0.0, 0.999))
+    def check(cut):
+        raw = (scratch / "model.npz").read_bytes()
+        (scratch / "cut.npz").write_bytes(raw[: int(cut * len(raw))])
+        try:
+            refused(["embed", "cut.npz", "x.npy", "--out", "g_new.npy"], scratch)
+        finally:
+            (scratch / "cut.npz").unlink()
 
-
-@FAST
-@given(cut=st.floats(0.0, 0.999))
-def test_truncated_model_files_are_refused(scratch, cut):
-    raw = (scratch / "model.npz").read_bytes()
-    (scratch / "cut.npz").write_bytes(raw[: int(cut * len(raw))])
-    try:
-        refused(["embed", "cut.npz", "x.npy", "--out", "g_new.npy"], scratch)
-    finally:
-        (scratch / "cut.npz").unlink()
+    check()
 
 
 def test_a_single_array_as_the_model(scratch):

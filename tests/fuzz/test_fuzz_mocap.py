@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import FAST, SLOW, refused, refused_or_done
-from hypothesis import given, settings
+from harness import PROFILES, profiles, refused, refused_or_done
+from hypothesis import given
 from hypothesis import strategies as st
 
 from gcmfa.tracking.mocap.datasets import data_root
@@ -708,82 +708,64 @@ def no_urdf_override(monkeypatch):
     monkeypatch.delenv("GCMFA_DEEPMIMIC_URDF", raising=False)
 
 
-@FAST
-@given(data=st.data())
-def test_bvh_invalid_by_construction(tmp_path, data):
-    _bvh_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_bvh_invalid_by_construction(tmp_path, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _bvh_invalid(tmp_path, data)
+
+    check()
 
 
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_bvh_invalid_by_construction_long(tmp_path, data):
-    _bvh_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_asf_amc_invalid_by_construction(tmp_path, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _asf_amc_invalid(tmp_path, data)
+
+    check()
 
 
-@FAST
-@given(data=st.data())
-def test_asf_amc_invalid_by_construction(tmp_path, data):
-    _asf_amc_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_deepmimic_invalid_by_construction(tmp_path, no_urdf_override, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _dm_invalid(tmp_path, data)
+
+    check()
 
 
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_asf_amc_invalid_by_construction_long(tmp_path, data):
-    _asf_amc_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_random_bvh_edits(tmp_path, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _random(tmp_path, data, ["daz", "mb"])
+
+    check()
 
 
-@FAST
-@given(data=st.data())
-def test_deepmimic_invalid_by_construction(tmp_path, no_urdf_override, data):
-    _dm_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_random_asf_amc_and_deepmimic_edits(tmp_path, no_urdf_override, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _random(tmp_path, data, ["cmu_amc", "hdm_amc", "dm"])
+
+    check()
 
 
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_deepmimic_invalid_by_construction_long(tmp_path, no_urdf_override, data):
-    _dm_invalid(tmp_path, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_render_refuses_invalid_mocap(tmp_path, no_urdf_override, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _render_invalid(tmp_path, data)
 
-
-@FAST
-@given(data=st.data())
-def test_random_bvh_edits(tmp_path, data):
-    _random(tmp_path, data, ["daz", "mb"])
-
-
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_random_bvh_edits_long(tmp_path, data):
-    _random(tmp_path, data, ["daz", "mb"])
-
-
-@FAST
-@given(data=st.data())
-def test_random_asf_amc_and_deepmimic_edits(tmp_path, no_urdf_override, data):
-    _random(tmp_path, data, ["cmu_amc", "hdm_amc", "dm"])
-
-
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_random_asf_amc_and_deepmimic_edits_long(tmp_path, no_urdf_override, data):
-    _random(tmp_path, data, ["cmu_amc", "hdm_amc", "dm"])
-
-
-@FAST
-@given(data=st.data())
-def test_render_refuses_invalid_mocap(tmp_path, no_urdf_override, data):
-    _render_invalid(tmp_path, data)
-
-
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_render_refuses_invalid_mocap_long(tmp_path, no_urdf_override, data):
-    _render_invalid(tmp_path, data)
+    check()
 
 
 def _random_render(tmp_path, data):
@@ -800,17 +782,14 @@ def _random_render(tmp_path, data):
 
 
 # rendering is slow (the first call compiles): a few examples only
-@settings(parent=FAST, max_examples=4)
-@given(data=st.data())
-def test_random_edits_through_render(tmp_path, no_urdf_override, data):
-    _random_render(tmp_path, data)
+@pytest.mark.parametrize("profile", profiles(fast=4, slow=30))
+def test_random_edits_through_render(tmp_path, no_urdf_override, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _random_render(tmp_path, data)
 
-
-@pytest.mark.slow
-@settings(parent=SLOW, max_examples=30)
-@given(data=st.data())
-def test_random_edits_through_render_long(tmp_path, no_urdf_override, data):
-    _random_render(tmp_path, data)
+    check()
 
 
 @pytest.mark.parametrize("name", sorted(BASES))

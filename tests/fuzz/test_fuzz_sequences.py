@@ -22,7 +22,7 @@ import zlib
 import cv2
 import numpy as np
 import pytest
-from harness import FAST, SLOW, refused, refused_or_done, run
+from harness import PROFILES, refused, refused_or_done, run
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -370,19 +370,15 @@ def _sequence_refused(fresh, data, part, verb):
     refused(TRACK if verb == "track" else EVALUATE, ex)
 
 
+@pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("part", SEQUENCE_PARTS)
-@FAST
-@given(data=st.data(), verb=st.sampled_from(["evaluate", "track"]))
-def test_damaged_sequences_are_refused(fresh, data, part, verb):
-    _sequence_refused(fresh, data, part, verb)
+def test_damaged_sequences_are_refused(fresh, part, profile):
+    @profile
+    @given(data=st.data(), verb=st.sampled_from(["evaluate", "track"]))
+    def check(data, verb):
+        _sequence_refused(fresh, data, part, verb)
 
-
-@pytest.mark.slow
-@pytest.mark.parametrize("part", SEQUENCE_PARTS)
-@SLOW
-@given(data=st.data(), verb=st.sampled_from(["evaluate", "track"]))
-def test_damaged_sequences_are_refused_long(fresh, data, part, verb):
-    _sequence_refused(fresh, data, part, verb)
+    check()
 
 
 def _tolerated(fresh, data):
@@ -414,17 +410,14 @@ def _tolerated(fresh, data):
     refused_or_done(EVALUATE, ex)
 
 
-@FAST
-@given(data=st.data())
-def test_tolerated_sequence_edits(fresh, data):
-    _tolerated(fresh, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_tolerated_sequence_edits(fresh, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _tolerated(fresh, data)
 
-
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_tolerated_sequence_edits_long(fresh, data):
-    _tolerated(fresh, data)
+    check()
 
 
 # ----------------------------------------------------------------------------- RESULT files
@@ -498,19 +491,15 @@ def _result_refused(fresh, data, how):
     refused(EVALUATE, ex)
 
 
+@pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("how", RESULT_EDITS)
-@FAST
-@given(data=st.data())
-def test_damaged_results_are_refused(fresh, data, how):
-    _result_refused(fresh, data, how)
+def test_damaged_results_are_refused(fresh, how, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _result_refused(fresh, data, how)
 
-
-@pytest.mark.slow
-@pytest.mark.parametrize("how", RESULT_EDITS)
-@SLOW
-@given(data=st.data())
-def test_damaged_results_are_refused_long(fresh, data, how):
-    _result_refused(fresh, data, how)
+    check()
 
 
 # ----------------------------------------------------------------------------- --train, prior
@@ -564,19 +553,15 @@ def _train_refused(fresh, data, which):
     refused(argv, ex)
 
 
+@pytest.mark.parametrize("profile", PROFILES)
 @pytest.mark.parametrize("which", ["train", "cache"])
-@FAST
-@given(data=st.data())
-def test_bad_training_sources_and_priors_are_refused(fresh, data, which):
-    _train_refused(fresh, data, which)
+def test_bad_training_sources_and_priors_are_refused(fresh, which, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _train_refused(fresh, data, which)
 
-
-@pytest.mark.slow
-@pytest.mark.parametrize("which", ["train", "cache"])
-@SLOW
-@given(data=st.data())
-def test_bad_training_sources_and_priors_are_refused_long(fresh, data, which):
-    _train_refused(fresh, data, which)
+    check()
 
 
 def _valid_root(v, field, size):
@@ -608,14 +593,11 @@ def _cal_refused(fresh, data):
     refused(argv, ex)
 
 
-@FAST
-@given(data=st.data())
-def test_bad_calibration_files_are_refused_by_render(fresh, data):
-    _cal_refused(fresh, data)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_bad_calibration_files_are_refused_by_render(fresh, profile):
+    @profile
+    @given(data=st.data())
+    def check(data):
+        _cal_refused(fresh, data)
 
-
-@pytest.mark.slow
-@SLOW
-@given(data=st.data())
-def test_bad_calibration_files_are_refused_by_render_long(fresh, data):
-    _cal_refused(fresh, data)
+    check()
