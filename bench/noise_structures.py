@@ -4,9 +4,10 @@
 
 For each action, the last training clip of every training subject (by clip-name prefix) is a
 **validation** set and the other training clips the fit set; no test clip is read. On the fit
-set it fits the VBGCMFA with ``gcmfa fit``'s defaults (capacity S <= 20, d <= 8) once with the
-paper's shared diagonal $\\Psi$ and once with one diagonal $\\Psi_s$ per component
-(``--noise component``, :class:`gcmfa.models.priors.ComponentGammaPrior`), and reports F, S, d,
+set it fits the VBGCMFA with ``gcmfa fit``'s defaults (capacity S <= 20, d <= 8, the paper's shared
+diagonal $\\Psi$), then, at the S and d that search chose, a fixed-structure fit with the shared
+$\\Psi$ and one with a diagonal $\\Psi_s$ per component (``--noise component``,
+:class:`gcmfa.models.priors.ComponentGammaPrior`) from the same initialisation, and reports F, S, d,
 seconds and the mean log-likelihood per validation frame (posterior means,
 :func:`gcmfa.inference.mappings.log_density`), beside scikit-learn's ``GaussianMixture`` (full
 covariances, K by BIC over 1-16) and ``BayesianGaussianMixture`` (K = 20, full) fitted on the same
@@ -52,23 +53,37 @@ def validation_split(data) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return ~val, val, [ids[i] for i in val_idx]
 
 
-def run_action(action: str) -> dict:
+def _score(out, x, xv, seconds) -> dict:
+    p = out.fitted.params
+
+    def ll(a):
+        return float(np.mean(np.asarray(log_density(p, jnp.asarray(a, jnp.float32)))))
+
+    return {"elbo": out.summary["elbo"], "num_components": int(p.num_components),
+            "latent_dim": int(p.latent_dim), "seconds": seconds, "validation_loglik": ll(xv),
+            "fit_loglik": ll(x)}  # fmt: skip
+
+
+def run_action(action: str, search_component: bool) -> dict:
     data = load_action(action, "train")
     fit_mask, val_mask, val_ids = validation_split(data)
     x, xv = data.pose[fit_mask], data.pose[val_mask]
     row = {"fit_frames": int(len(x)), "validation_frames": int(len(xv)),
            "validation_clips": val_ids, "models": {}}  # fmt: skip
-    for structure in STRUCTURES:
+    searched = ("diagonal", "component") if search_component else ("diagonal",)
+    for structure in searched:  # the default search, capacity S <= 20, d <= 8
         t0 = time.perf_counter()
         out = fit_vbgcmfa(x, FitOptions(max_components=20, max_latent_dim=8, noise=structure))
-        p = out.fitted.params
-        row["models"][structure] = {
-            "elbo": out.summary["elbo"], "num_components": int(p.num_components),
-            "latent_dim": int(p.latent_dim), "seconds": time.perf_counter() - t0,
-            "validation_loglik": float(np.mean(np.asarray(log_density(p, jnp.asarray(xv, jnp.float32))))),
-            "fit_loglik": float(np.mean(np.asarray(log_density(p, jnp.asarray(x, jnp.float32))))),
-        }  # fmt: skip
-        print(action, structure, row["models"][structure], flush=True)
+        row["models"][f"{structure}_search"] = _score(out, x, xv, time.perf_counter() - t0)
+        print(action, structure, row["models"][f"{structure}_search"], flush=True)
+    # both structures at the diagonal search's S and d, from the same initialisation: F compares
+    # the noise structures at one structure
+    s, d = (row["models"]["diagonal_search"][k] for k in ("num_components", "latent_dim"))
+    for structure in STRUCTURES:
+        t0 = time.perf_counter()
+        out = fit_vbgcmfa(x, FitOptions(components=s, latent_dim=d, noise=structure))
+        row["models"][f"{structure}_fixed"] = _score(out, x, xv, time.perf_counter() - t0)
+        print(action, structure, "fixed", row["models"][f"{structure}_fixed"], flush=True)
     t0 = time.perf_counter()
     gmms = {k: GaussianMixture(k, covariance_type="full", random_state=0).fit(x) for k in GMM_KS}
     bic = {k: float(g.bic(x)) for k, g in gmms.items()}
@@ -87,10 +102,13 @@ def run_action(action: str) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--actions", nargs="+", default=["walk", "jog"])
+    p.add_argument("--search-component", action="store_true",
+                   help="also run the search with per-component noise (over 27 min on the walk "
+                   "at load 6, not finished: not by default)")  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("bench/results/noise_structures.json"))
     args = p.parse_args(argv)
     out = {"provenance": provenance(), "command": " ".join(["python", *sys.argv]),
-           "actions": {a: run_action(a) for a in args.actions}, "load_at_end": load_now()}  # fmt: skip
+           "actions": {a: run_action(a, args.search_component) for a in args.actions}, "load_at_end": load_now()}  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(args.out) as tmp:
         tmp.write_text(json.dumps(out, indent=1))
