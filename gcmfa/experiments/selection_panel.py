@@ -271,7 +271,8 @@ def run_case(case: Case, methods=("vbgcmfa", "post-coordination"), **overrides) 
         dims = fo.selection.extra["component_dims"] if fo.selection is not None else None
         scores = score_params(case, data, fo.fitted.params, dims)
         out["methods"][method] = {"elbo": float(fo.summary["elbo"]), "seconds": seconds,
-                                  "latent_dim": int(fo.summary["latent_dim"]), **scores}  # fmt: skip
+                                  "latent_dim": int(fo.summary["latent_dim"]),
+                                  "noise_choice": fo.summary.get("noise_choice"), **scores}  # fmt: skip
     out.update(_gmm_baselines(data))
     return out
 
