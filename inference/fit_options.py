@@ -47,13 +47,16 @@ class FitOptions:
         documented data-scaled defaults (:func:`gcmfa.models.priors.default_prior`).
       dtype: working float dtype (``None``: float64 under ``jax_enable_x64``, else float32).
       max_iter, tol: sweeps per re-convergence and the relative change of F that stops them.
-      noise: the noise structure, one of :data:`NOISE_CHOICES`: ``"diagonal"`` (the paper's shared
-        diagonal $\\Psi$), ``"isotropic"`` ($\\sigma^2 I$), ``"component"`` (one diagonal $\\Psi_s$
-        per component; ``vbgcmfa`` and ``svi`` only), or ``"auto"`` (the default): the prior's own
-        structure, and when that is the shared diagonal $\\Psi$ and the fit calls most of some
-        coordinate's variance noise (:data:`gcmfa.inference.noise_share.NOISE_WARNING_SHARE`),
-        a second fit with $\\sigma^2 I$, keeping the one with the higher F
-        (:func:`fit_with_noise_choice`).
+      noise: the noise structure, one of :data:`NOISE_CHOICES`. ``"diagonal"`` (the paper's
+        shared diagonal $\\Psi$), ``"isotropic"`` ($\\sigma^2 I$) and ``"component"`` (one diagonal
+        $\\Psi_s$ per component; ``vbgcmfa`` and ``svi`` only) recast the prior's noise factor
+        (:func:`gcmfa.models.priors.with_noise_structure`). ``"auto"`` (the default) keeps the
+        prior's own structure, and when that is the shared diagonal $\\Psi$ and the fit calls most
+        of some coordinate's variance noise, fits $\\sigma^2 I$ too and keeps the higher F
+        (:func:`gcmfa.inference.fit.fit_with_noise_choice`). Chosen on the selection panel's
+        development half (``docs/decisions.md``, "Noise structures"): against the paper's
+        diagonal $\\Psi$, which left the height of all 5 S-curves measured as noise, it explained it
+        on 3; on the other 2 the bound preferred the diagonal fit.
       n_neighbors, eigen_solver: the LLE / Isomap neighbourhood and LLE's eigen-solver.
       search: the model search (:class:`gcmfa.inference.selection.SearchConfig`); ``None``: the
         method's own (:data:`FIT_METHODS`).

@@ -92,7 +92,7 @@ def add_parser(subparsers) -> None:
         help="diagonal: one diagonal Psi shared by the components (the paper); isotropic: "
         "Psi = sigma^2 I; component: one diagonal Psi_s per component (vbgcmfa, svi); auto "
         "(default): diagonal, and if that fit calls most of a coordinate's variance noise, "
-        "isotropic too, keeping the higher F (--json: noise_choice)",
+        "isotropic too, keeping the higher F (--json: noise_choice; docs/decisions.md)",
     )
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     p.set_defaults(func=run_fit)

@@ -15,9 +15,8 @@ both generators and the whole range of each setting.
 
 Each case is fitted as a user runs ``gcmfa fit``: the library defaults and the flags of
 :func:`user_flags` only (S-curves ``--max-latent-dim 3``, the noise structure by the
-defaults' choice, ``--noise auto``; until the panel of 2026-12-25 they took the issue's
-``--noise isotropic``; GCMFAs ``--max-latent-dim 6``, or D where D < 6). What :func:`run_case`
-reports, per method:
+default ``--noise auto``; until 2026-12-25 they took the issue's ``--noise isotropic``; GCMFAs
+``--max-latent-dim 6``, or D where D < 6). What :func:`run_case` reports, per method:
 
 - S, the dimension of each component as the method's search chose it (the ARD rule per
   component), the effective dimension of each component of the saved parameters (eigenvalues of

@@ -10,7 +10,7 @@ Oracles independent of the code under test:
 4. reductions: per-component noise with S = 1 is the shared model, isotropic noise with D = 1 the
    diagonal one (equal bounds after the same sweeps);
 5. the mixture density with per-component Psi_s equals scipy's dense mixture;
-6. ``noise="auto"`` compares the diagonal and isotropic fits by F exactly when the diagonal fit
+6. ``noise="auto"`` (the default) compares the diagonal and isotropic fits by F exactly when the diagonal fit
    calls a coordinate mostly noise, and keeps the higher bound.
 """
 
@@ -266,7 +266,7 @@ def _curve_with_a_noise_coordinate(height_sd, n=300, seed=0):
 def test_auto_compares_diagonal_and_isotropic_by_the_bound_when_a_coordinate_is_noise():
     x = _curve_with_a_noise_coordinate(1.0)  # coordinate 2 is pure noise of variance ~1
     opts = FitOptions(components=4, latent_dim=1, dtype=F64, max_iter=150, init="pca")
-    auto = fit_vbgcmfa(x, opts)
+    auto = fit_vbgcmfa(x, dataclasses.replace(opts, noise="auto"))
     choice = auto.summary["noise_choice"]
     assert choice["flagged"] == [2] and set(choice["elbo"]) == {"diagonal", "isotropic"}
     diag = fit_vbgcmfa(x, dataclasses.replace(opts, noise="diagonal")).summary["elbo"]
@@ -282,7 +282,7 @@ def test_auto_compares_diagonal_and_isotropic_by_the_bound_when_a_coordinate_is_
 def test_auto_fits_once_when_no_coordinate_is_mostly_noise():
     x = _curve_with_a_noise_coordinate(0.0)[:, :2]
     out = fit_vbgcmfa(x, FitOptions(components=4, latent_dim=1, dtype=F64, max_iter=150,
-                                    init="pca"))  # fmt: skip
+                                    init="pca", noise="auto"))  # fmt: skip
     choice = out.summary["noise_choice"]
     assert choice["flagged"] == [] and choice["chosen"] == "diagonal"
     assert set(choice["elbo"]) == {"diagonal"}
