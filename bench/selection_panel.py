@@ -48,7 +48,10 @@ ROWS = (
 
 
 def report(paths: list[Path], half: str) -> str:
-    """A markdown table of the rates of every method in the result files ``paths`` (one ``half``)."""
+    """A markdown table of the rates of every method in the result files ``paths`` (one ``half``).
+
+    Files are merged by method and case name; a later file's case replaces an earlier one's (a
+    rerun of some cases, e.g. ``heldout_vbgcmfa_scurve.json`` after ``heldout_vbgcmfa.json``)."""
     cases = [r for p in paths for r in json.loads(Path(p).read_text())["cases"]]
     by_method = {}
     for r in cases:  # one file per method is allowed: merge the cases' methods by name
