@@ -182,31 +182,33 @@ def fit_with_noise_choice(fit_once, x, options: FitOptions, *, progress=None) ->
     absorbed the second fit would cost a whole search for bounds within the noise prior's few
     nats. The summary's ``noise_choice`` says what was compared, the bounds and the choice.
     """
+    def record(out: FitOutput, choice: dict) -> FitOutput:
+        # the --json summary and the model file's header say the same
+        out.summary["noise_choice"] = out.fitted.meta["summary"]["noise_choice"] = choice
+        return out
+
     if options.noise != "auto":
         out = fit_once(x, options, progress=progress)
-        out.summary["noise_choice"] = {"chosen": out.summary["noise"], "rule": "given"}
-        return out
+        return record(out, {"chosen": out.summary["noise"], "rule": "given"})
     first = fit_once(x, options, progress=progress)
     flagged = list(first.summary.get("noise_warning") or [])
     own = first.summary["noise"]
     ml2 = options.prior is not None and options.prior.noise_precision is None
     if not flagged or own != "diagonal" or ml2:
-        first.summary["noise_choice"] = {
-            "chosen": own, "elbo": {own: first.summary["elbo"]}, "flagged": flagged,
-            "rule": "no coordinate mostly noise: the prior's structure, no comparison",
-        }  # fmt: skip
-        return first
+        why = ("no coordinate mostly noise" if not flagged else
+               "the prior's noise is not a shared diagonal Gamma factor")  # fmt: skip
+        return record(first, {"chosen": own, "elbo": {own: first.summary["elbo"]},
+                              "flagged": flagged, "rule": f"{why}: the prior's structure, "
+                              "no comparison"})  # fmt: skip
     second = fit_once(x, dataclasses.replace(options, noise="isotropic"), progress=progress)
     best = second if second.summary["elbo"] > first.summary["elbo"] else first
-    best.summary["noise_choice"] = {
+    return record(best, {
         "chosen": best.summary["noise"],
         "elbo": {"diagonal": first.summary["elbo"], "isotropic": second.summary["elbo"]},
         "flagged": flagged,
         "rule": "the diagonal fit called these coordinates mostly noise: the higher F of the "
         "diagonal and the isotropic fit",
-    }
-    best.fitted.meta["summary"]["noise_choice"] = best.summary["noise_choice"]
-    return best
+    })  # fmt: skip
 
 
 def fit_vbgcmfa(x, options: FitOptions = FitOptions(), *, progress: Progress | None = None):

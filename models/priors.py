@@ -105,10 +105,7 @@ class ComponentGammaPrior(NamedTuple):
 
     conjugate = True
 
-    def distribution(self, shape: tuple[int, ...]) -> dist.Distribution:
-        a = jnp.broadcast_to(self.shape, shape)
-        b = jnp.broadcast_to(self.rate, shape)
-        return dist.Gamma(a, b).to_event(len(shape))
+    distribution = GammaPrior.distribution  # per component: the components plate adds the S axis
 
 
 NOISE_STRUCTURES = ("diagonal", "isotropic", "component")

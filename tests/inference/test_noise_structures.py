@@ -274,6 +274,7 @@ def test_auto_compares_diagonal_and_isotropic_by_the_bound_when_a_coordinate_is_
     assert choice["elbo"] == pytest.approx({"diagonal": diag, "isotropic": iso}, rel=1e-12)
     assert choice["chosen"] == ("isotropic" if iso > diag else "diagonal")
     assert auto.summary["noise"] == choice["chosen"] == auto.fitted.meta["noise"]
+    assert auto.fitted.meta["summary"]["noise_choice"] == choice
     assert auto.summary["elbo"] == pytest.approx(max(diag, iso), rel=1e-12)
     # a coordinate that really is independent noise: the diagonal Psi explains it and wins
     assert choice["chosen"] == "diagonal"
@@ -286,6 +287,7 @@ def test_auto_fits_once_when_no_coordinate_is_mostly_noise():
     choice = out.summary["noise_choice"]
     assert choice["flagged"] == [] and choice["chosen"] == "diagonal"
     assert set(choice["elbo"]) == {"diagonal"}
+    assert out.fitted.meta["summary"]["noise_choice"] == choice  # the model file says the same
 
 
 def test_prior_types_declare_the_structure():
