@@ -28,6 +28,7 @@ from numpyro.infer.util import log_density as numpyro_log_density  # noqa: E402
 from scipy import stats  # noqa: E402
 from scipy.stats import multivariate_normal  # noqa: E402
 
+from gcmfa.errors import InputError  # noqa: E402
 from gcmfa.inference import cavi, cavi_driver, guide_params, svi  # noqa: E402
 from gcmfa.inference import elbo as E  # noqa: E402
 from gcmfa.inference.fit import FitOptions, fit_vbgcmfa  # noqa: E402
@@ -301,3 +302,18 @@ def test_prior_types_declare_the_structure():
         with_noise_structure(prior, "full")
     with pytest.raises(ValueError, match="VB factor"):
         with_noise_structure(prior._replace(noise_precision=None), "component")
+
+
+def test_a_model_file_with_a_noise_factor_of_another_shape_is_refused(tmp_path):
+    config = GCMFAConfig(2, 1, 4)
+    params = random_params(jax.random.PRNGKey(8), config, noise_std=0.1, dtype=F64)
+    x, _, _ = sample_gcmfa(jax.random.PRNGKey(9), params, 120)
+    out = fit_vbgcmfa(np.asarray(x), FitOptions(components=2, latent_dim=1, noise="component",
+                                                dtype=F64, max_iter=20, init="pca"))  # fmt: skip
+    post = out.fitted.posterior
+    bad = post._replace(noise_precision=QGamma(post.noise_precision.shape[:, :3],
+                                               post.noise_precision.rate[:, :3]))  # fmt: skip
+    out.fitted.posterior = bad
+    save_model(tmp_path / "bad.npz", out.fitted)
+    with pytest.raises(InputError, match="noise_precision has shape"):
+        load_model(tmp_path / "bad.npz")
